@@ -1,0 +1,1 @@
+"""Benchmarks behind `gtsjax bench ...` (figures recorded in docs/benchmarks.md)."""

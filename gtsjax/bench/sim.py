@@ -1,0 +1,70 @@
+"""`gtsjax bench sim`: simulator throughput (physics, contacts, opponents, observation, reward).
+
+One ego step = 0.1 s of simulated time for one learning car and its opponents. Each configuration
+runs a jitted `lax.scan` of `chunk` steps with random ego actions (no host round trip per step),
+and reports the median over `repeats` timed chunks, after a compile/warm-up chunk.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+from gtsjax.env import Env
+from gtsjax.opponents import scripted_driver
+
+DEFAULT_CONFIGS = ((4, 20, 1), (4, 20, 0), (4, 20, 5), (1, 4096, 1))
+
+
+def _rollout_fn(env: Env, params, chunk: int):
+    def body(carry, key):
+        state = carry
+        k_a, k_s = jax.random.split(key)
+        act = jax.random.uniform(k_a, (env.n_groups, 2), minval=-1.0, maxval=1.0)
+        act = act * jnp.array([params.vehicle.max_steer, 1.0])
+        state, obs, rew, term, trunc, info = env.step(k_s, state, act, params)
+        return state, jnp.sum(rew) + jnp.sum(obs[:, 0])
+
+    @jax.jit
+    def run(state, key):
+        state, out = jax.lax.scan(body, state, jax.random.split(key, chunk))
+        return state, out
+
+    return run
+
+
+def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, repeats: int = 5,
+                 driver=scripted_driver) -> dict:
+    env = Env.for_track(track, n_sims=n_sims, n_egos=n_egos, n_opponents=n_opp, driver=driver)
+    scenario = {0: "stage1", 1: "stage2", 5: "A"}.get(n_opp, "stage1")
+    params = env.default_params(track, scenario=scenario)
+    state, _ = jax.jit(env.reset)(jax.random.key(0), params)
+    run = _rollout_fn(env, params, chunk)
+    t0 = time.perf_counter()
+    state, out = run(state, jax.random.key(1))
+    jax.block_until_ready(out)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, out = run(state, jax.random.key(2 + i))
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    ego_sps = env.n_groups * chunk / med
+    finite = bool(jnp.all(jnp.isfinite(out)))
+    return {"n_sims": n_sims, "n_egos": env.n_groups, "opponents_per_ego": n_opp,
+            "ego_steps_per_s": round(ego_sps, 1), "car_steps_per_s": round(ego_sps * (1 + n_opp), 1),
+            "compile_s": round(compile_s, 2), "ms_per_world_step": round(1e3 * med / chunk, 3),
+            "finite": finite, "backend": jax.default_backend()}
+
+
+def bench_sim(track=None, configs=DEFAULT_CONFIGS, chunk: int = 50, repeats: int = 5) -> list[dict]:
+    if track is None:
+        from gtsjax.track import get_track
+
+        track = get_track("expressway")
+    return [bench_config(track, *c, chunk=chunk, repeats=repeats) for c in configs]

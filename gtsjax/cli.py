@@ -1,0 +1,141 @@
+"""The `gtsjax` command line.
+
+Each command's options are one frozen dataclass (the config travels into result files as a dict);
+argparse reads them. Known errors (bad track file, bad checkpoint, ...) print one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+class UserError(Exception):
+    """An error caused by the user's input: printed as one line, exit status 2."""
+
+
+def _known_errors():
+    errs = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
+    from gtsjax.track.geometry import TrackError
+
+    errs.append(TrackError)
+    try:
+        from gtsjax.rl.checkpoint import CheckpointError
+
+        errs.append(CheckpointError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+def _add_track_args(p):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--track", default="expressway",
+                   help="built-in track name ('expressway', 'procedural:SEED')")
+    g.add_argument("--track-file", default=None, help="TUMFTM CSV file x_m,y_m,w_tr_right_m,w_tr_left_m")
+
+
+def _load_track(args):
+    from gtsjax.track import get_track
+
+    return get_track(args.track_file if args.track_file else args.track)
+
+
+def cmd_bench(args):
+    if args.what == "sim":
+        from gtsjax.bench.sim import DEFAULT_CONFIGS, bench_sim
+
+        configs = DEFAULT_CONFIGS
+        if args.quick:
+            configs = ((4, 20, 1), (4, 20, 0))
+        rows = bench_sim(_load_track(args), configs=configs, chunk=args.chunk, repeats=args.repeats)
+    elif args.what == "sac":
+        from gtsjax.rl.bench import bench_replay_insert, bench_sac
+
+        rows = bench_sac()
+        rows.append(bench_replay_insert())
+    elif args.what == "fuzz":
+        from gtsjax.bench.fuzz import fuzz
+
+        rows = [fuzz(_load_track(args), car_steps=args.car_steps)]
+    else:  # pragma: no cover - argparse restricts choices
+        raise UserError(f"unknown benchmark {args.what}")
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for r in rows:
+            print(", ".join(f"{k}={v}" for k, v in r.items()))
+
+
+def cmd_figures(args):
+    from gtsjax.vehicle.figures import PUBLISHED, published_figures
+
+    print(json.dumps({"model": published_figures(), "published": PUBLISHED}, indent=None if args.json else 2))
+
+
+def cmd_demo(args):
+    from gtsjax.bench.demo import demo
+
+    print(json.dumps(demo(_load_track(args), laps=args.laps)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gtsjax", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("bench", help="benchmarks (docs/benchmarks.md)")
+    b.add_argument("what", choices=["sim", "sac", "fuzz"])
+    b.add_argument("--json", action="store_true", help="print one JSON list")
+    b.add_argument("--quick", action="store_true", help="small configurations only")
+    b.add_argument("--chunk", type=int, default=50, help="steps per timed chunk")
+    b.add_argument("--repeats", type=int, default=5)
+    b.add_argument("--car-steps", type=float, default=1e6, help="fuzz: car-steps to run")
+    _add_track_args(b)
+    b.set_defaults(fn=cmd_bench)
+
+    f = sub.add_parser("figures", help="the car model against its published figures")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(fn=cmd_figures)
+
+    d = sub.add_parser("demo", help="a scripted driver's laps and the simulator benchmark")
+    d.add_argument("--laps", type=int, default=1)
+    _add_track_args(d)
+    d.set_defaults(fn=cmd_demo)
+
+    for extra in _EXTRA_COMMANDS:
+        extra(sub)
+    return ap
+
+
+# Later modules register further sub-commands here (train, eval, lap, record, replay).
+_EXTRA_COMMANDS: list = []
+
+
+def _register_optional():
+    import importlib
+    import importlib.util
+
+    for mod in ("gtsjax.opponents.cli", "gtsjax.rl.cli", "gtsjax.logging.cli"):
+        if importlib.util.find_spec(mod) is not None and not any(
+                getattr(r, "__module__", None) == mod for r in _EXTRA_COMMANDS):
+            _EXTRA_COMMANDS.append(importlib.import_module(mod).register)
+
+
+def main(argv=None) -> int:
+    _register_optional()
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        args.fn(args)
+    except _known_errors() as e:
+        print(f"gtsjax: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gtsjax: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""Contact: car vs wall and car vs car, resolved inside every physics substep.
+
+Walls are offset curves of the centre line (d = +w_left, d = -w_right), so wall contact is tested
+in track coordinates: each footprint corner's lateral offset is compared with the local width.
+This cannot tunnel (a car beyond a wall at any speed is pushed back), unlike a segment-crossing
+test. Cars are three discs each (radius = half the body width, centres spaced along the body so
+the capsule spans the body length); overlapping discs of cars in the same group are separated
+and the approach velocity is removed with an impulse.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from gtsjax.track.geometry import Track, interp_at, project
+from gtsjax.vehicle.dynamics import CarState
+from gtsjax.vehicle.params import VehicleParams
+
+WALL_RESTITUTION = 0.1  # fraction of the into-wall speed that bounces back, assumed
+WALL_FRICTION = 0.15  # Coulomb friction of the scrape: tangential loss per normal impulse, assumed
+CAR_RESTITUTION = 0.2  # assumed
+
+
+def footprint_corners(pos, yaw, p: VehicleParams):
+    """(..., 4, 2) corners of the body rectangle."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    fwd = jnp.stack([c, s], -1)[..., None, :]
+    lft = jnp.stack([-s, c], -1)[..., None, :]
+    sx = jnp.array([1.0, 1.0, -1.0, -1.0]) * 0.5 * p.length
+    sy = jnp.array([1.0, -1.0, -1.0, 1.0]) * 0.5 * p.width
+    return pos[..., None, :] + sx[..., None] * fwd + sy[..., None] * lft
+
+
+def wall_contact(track: Track, car: CarState, idx, p: VehicleParams):
+    """Resolve contact of cars with both walls.
+
+    Args:
+      car: CarState with batch shape (...); idx: (...,) nearest centre-line index.
+    Returns:
+      (car, idx, s, d, hit): corrected car, updated index, arc length and lateral offset of the
+      CoG after correction, and a (...,) bool flag.
+    """
+    s, d, idx = project(track, car.pos, idx, window=3)
+    nrm = interp_at(track, track.normal, s)
+    nrm = nrm / jnp.linalg.norm(nrm, axis=-1, keepdims=True)
+    w_l = interp_at(track, track.w_left, s)
+    w_r = interp_at(track, track.w_right, s)
+    corners = footprint_corners(car.pos, car.yaw, p)  # (..., 4, 2)
+    d_c = d[..., None] + jnp.sum((corners - car.pos[..., None, :]) * nrm[..., None, :], -1)
+    pen_l = jnp.maximum(jnp.max(d_c, -1) - w_l, 0.0)  # beyond the left wall
+    pen_r = jnp.maximum(-w_r - jnp.min(d_c, -1), 0.0)  # beyond the right wall
+    hit = (pen_l > 0) | (pen_r > 0)
+    shift = pen_r - pen_l  # along +normal
+    pos = car.pos + shift[..., None] * nrm
+
+    # Velocity: keep the component along the wall (less a little scrape friction), remove the
+    # component into the wall and return a small bounce.
+    vel = car.world_velocity()
+    vn = jnp.sum(vel * nrm, -1)
+    into = jnp.where(pen_l > 0, jnp.maximum(vn, 0.0), 0.0) + jnp.where(pen_r > 0, jnp.minimum(vn, 0.0), 0.0)
+    dvn = -(1.0 + WALL_RESTITUTION) * into
+    vt = vel - vn[..., None] * nrm
+    vt_mag = jnp.linalg.norm(vt, axis=-1)
+    scale = jnp.maximum(vt_mag - WALL_FRICTION * jnp.abs(dvn), 0.0) / jnp.maximum(vt_mag, 1e-6)
+    vt = jnp.where(hit[..., None], vt * scale[..., None], vt)
+    new_vel = vt + (vn + dvn)[..., None] * nrm
+    car = _set_world_velocity(car.replace(pos=pos), new_vel)
+    car = car.replace(r=jnp.where(hit, 0.5 * car.r, car.r))  # the scrape damps the yaw motion
+    return car, idx, s, d + shift, hit
+
+
+def _set_world_velocity(car: CarState, vel) -> CarState:
+    c, s = jnp.cos(car.yaw), jnp.sin(car.yaw)
+    vx = vel[..., 0] * c + vel[..., 1] * s
+    vy = -vel[..., 0] * s + vel[..., 1] * c
+    return car.replace(vx=jnp.maximum(vx, 0.0), vy=vy)
+
+
+def _discs(pos, yaw, p: VehicleParams):
+    """(..., 3, 2) disc centres along the body and the disc radius."""
+    rad = 0.5 * p.width
+    half = 0.5 * p.length - rad
+    off = jnp.array([-1.0, 0.0, 1.0]) * half
+    fwd = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
+    return pos[..., None, :] + off[:, None] * fwd[..., None, :], rad
+
+
+def car_contact(car: CarState, active, p: VehicleParams):
+    """Resolve contacts between the C cars of each group (cars of other groups never interact).
+
+    Args:
+      car: CarState with batch shape (G, C); active: (G, C) bool (inactive cars take no part).
+    Returns:
+      (car, hit): corrected cars and a (G, C) bool flag.
+    """
+    disc, rad = _discs(car.pos, car.yaw, p)  # (G, C, 3, 2)
+    n_cars = car.pos.shape[-2]
+    # Pairwise disc offsets: (G, C, C, 3, 3, 2); tiny C (2..6) keeps this cheap.
+    delta = disc[:, :, None, :, None, :] - disc[:, None, :, None, :, :]
+    dist = jnp.sqrt(jnp.sum(delta**2, -1) + 1e-12)
+    pen = jnp.maximum(2.0 * rad - dist, 0.0)
+    pair = active[:, :, None] & active[:, None, :] & ~jnp.eye(n_cars, dtype=bool)
+    pen = pen * pair[..., None, None]
+    nrm = delta / dist[..., None]  # from car j towards car i
+    # Each car moves half the penetration away from each partner (equal masses).
+    push = jnp.sum(0.5 * pen[..., None] * nrm, axis=(2, 3, 4)) / 3.0
+    pen_pair = jnp.max(pen, axis=(3, 4))  # (G, C, C)
+    hit = jnp.any(pen_pair > 0, axis=-1)
+    # Impulse along the mean contact normal of each pair, removing the approach speed.
+    w = pen[..., None] * nrm
+    n_pair = jnp.sum(w, axis=(3, 4))
+    n_pair = n_pair / jnp.maximum(jnp.linalg.norm(n_pair, axis=-1, keepdims=True), 1e-9)
+    vel = car.world_velocity()  # (G, C, 2)
+    rel = vel[:, :, None, :] - vel[:, None, :, :]  # v_i - v_j
+    vn = jnp.sum(rel * n_pair, -1)
+    approach = jnp.where((pen_pair > 0) & (vn < 0), vn, 0.0)
+    dv = -0.5 * (1.0 + CAR_RESTITUTION) * jnp.sum(approach[..., None] * n_pair, axis=2)
+    car = _set_world_velocity(car.replace(pos=car.pos + push), vel + dv)
+    return car, hit

@@ -1,0 +1,336 @@
+"""The racing world: n_sims x n_egos groups, each one learning car plus M opponents.
+
+Layout: every per-car array has shape (G, C) with G = n_sims * n_egos groups and C = 1 + M cars;
+car 0 of each group is the ego, cars 1..M are opponents driven by `Env.driver`. Cars of different
+groups never touch or see each other (the paper's "4 simulators x 20 cars", with each learning car
+in its own copy of the race). How many opponents take part is a traced mask (`active`), so a
+curriculum switching from 0 to 1 opponent on an env built with M = 1 does not recompile.
+
+API (pure functions, the env object holds no state):
+  state, obs = env.reset(key, params)
+  state, obs, reward, terminated, truncated, info = env.step(key, state, action, params)
+obs: (G, 96); action: (G, 2) = (steer rad, throttle/brake); reward etc.: (G,).
+Episodes are truncated after params.max_steps steps and reset inside the step (a fresh random
+start each time); info["final_obs"] holds the observation before that reset, for bootstrapping.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from gtsjax.contact import car_contact, footprint_corners, wall_contact
+from gtsjax.env.rewards import RewardParams, overtaking_reward
+from gtsjax.opponents.scripted import DriverParams, centre_line_driver_params, scripted_driver
+from gtsjax.sensors import lidar
+from gtsjax.sensors.observation import CURV_TIMES, OBS_DIM
+from gtsjax.track.geometry import Track, index_at, interp_at, pose_at, project, wrap_progress
+from gtsjax.vehicle.dynamics import CarState, substep
+from gtsjax.vehicle.params import VehicleParams, audi_tt_cup
+
+DT = 0.1  # control step, s (10 Hz, Table III)
+
+
+@struct.dataclass
+class ScenarioParams:
+    """Start configuration, drawn fresh at every reset (all traced). M = env.n_opponents.
+
+    n_active: number of opponents that take part (0 .. M).
+    gaps: (M,) distance of each opponent ahead of the ego along the centre line, m.
+    ego_speed: (2,) range of the ego's start speed, m/s.
+    ego_lateral: fraction of the free half-width used for the ego's random lateral start.
+    pace: (2,) range of the opponents' pace factor.
+    opp_lateral: (2,) range of the opponents' lateral offset from their line, m.
+    """
+
+    n_active: jax.Array
+    gaps: jax.Array
+    ego_speed: jax.Array
+    ego_lateral: jax.Array
+    pace: jax.Array
+    opp_lateral: jax.Array
+
+
+def make_scenario(n_opponents_max: int, kind: str = "stage1") -> ScenarioParams:
+    """Scenarios of the paper: stage1 (alone), stage2/stage3 (one car 200 m ahead), A (five cars
+    ahead 50 m apart), B (five cars 200 m apart). `n_opponents_max` is the env's M."""
+    table = {"stage1": (0, 0.0), "stage2": (1, 200.0), "stage3": (1, 200.0), "A": (5, 50.0),
+             "B": (5, 200.0)}
+    if kind not in table:
+        raise ValueError(f"unknown scenario {kind!r}; expected one of {sorted(table)}")
+    n, gap = table[kind]
+    if n > n_opponents_max:
+        raise ValueError(f"scenario {kind!r} needs {n} opponents, env has room for {n_opponents_max}")
+    gaps = gap * (1.0 + jnp.arange(n_opponents_max, dtype=jnp.float32))
+    f = jnp.float32
+    return ScenarioParams(n_active=jnp.int32(n), gaps=gaps, ego_speed=jnp.array([0.0, 20.0], f),
+                          ego_lateral=f(0.8), pace=jnp.array([1.0, 1.0], f),
+                          opp_lateral=jnp.array([0.0, 0.0], f))
+
+
+@struct.dataclass
+class EnvParams:
+    """Everything traced that a curriculum or a sweep may change."""
+
+    track: Track
+    vehicle: VehicleParams
+    reward: RewardParams
+    scenario: ScenarioParams
+    driver: DriverParams
+    max_steps: jax.Array  # episode length in steps (1000 = 100 s at 10 Hz)
+
+
+@struct.dataclass
+class WorldState:
+    """World state. Per-car fields (G, C); per-group fields (G,).
+
+    car: CarState (G, C); idx: nearest centre-line index; s: cp(s) in [0, L); progress: wrapped
+    progress since reset, m; active: car takes part; pace, lat_offset: driver parameters.
+    prev_steer: (G,) the ego's previous steering command; t: (G,) step in episode.
+    rho_w, rho_c: contact flags of the last step; wall_time, car_time: contact durations this
+    episode, s. laps: line crossings since reset (forward minus backward); lap_clock: time since
+    the last forward crossing; last_lap, best_lap: flying-lap times (inf until one is completed).
+    """
+
+    car: CarState
+    idx: jax.Array
+    s: jax.Array
+    progress: jax.Array
+    active: jax.Array
+    pace: jax.Array
+    lat_offset: jax.Array
+    prev_steer: jax.Array
+    t: jax.Array
+    rho_w: jax.Array
+    rho_c: jax.Array
+    wall_time: jax.Array
+    car_time: jax.Array
+    laps: jax.Array
+    lap_clock: jax.Array
+    crossed: jax.Array
+    last_lap: jax.Array
+    best_lap: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Env:
+    """Static configuration (shapes and functions); all numbers that may change live in EnvParams.
+
+    n_sims x n_egos groups (default 4 x 20), n_opponents = M opponent slots per group.
+    """
+
+    n_sims: int = 4
+    n_egos: int = 20
+    n_opponents: int = 1
+    substeps: int = 10
+    lidar_window: int = 13  # boundary points each side searched by the lidar (2 m spacing -> 24 m)
+    driver: Callable = scripted_driver
+
+    @property
+    def n_groups(self) -> int:
+        return self.n_sims * self.n_egos
+
+    @property
+    def n_cars(self) -> int:
+        return 1 + self.n_opponents
+
+    observation_size: int = OBS_DIM
+    action_size: int = 2
+
+    def default_params(self, track: Track, scenario: str = "stage1", vehicle=None,
+                       reward: RewardParams | None = None, driver: DriverParams | None = None,
+                       max_steps: int = 1000) -> EnvParams:
+        return EnvParams(
+            track=track,
+            vehicle=audi_tt_cup() if vehicle is None else vehicle,
+            reward=RewardParams.racing() if reward is None else reward,
+            scenario=make_scenario(self.n_opponents, scenario),
+            driver=centre_line_driver_params(track) if driver is None else driver,
+            max_steps=jnp.int32(max_steps),
+        )
+
+    @classmethod
+    def for_track(cls, track: Track, **kw) -> "Env":
+        """An Env whose lidar window covers 20 m on this track's spacing."""
+        return cls(lidar_window=lidar.window_for(float(track.ds)), **kw)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, key, params: EnvParams):
+        """Fresh starts for every group. Returns (state, obs (G, 96))."""
+        state = self._reset_state(key, params)
+        return state, self._observe(state, params, jnp.zeros((self.n_groups, 2)))
+
+    def _reset_state(self, key, params: EnvParams) -> WorldState:
+        G, C, M = self.n_groups, self.n_cars, self.n_opponents
+        tr, sc, vp = params.track, params.scenario, params.vehicle
+        k_s, k_d, k_v, k_p, k_o = jax.random.split(key, 5)
+        s_ego = jax.random.uniform(k_s, (G,), maxval=1.0) * tr.length
+        s_all = (s_ego[:, None] + jnp.concatenate([jnp.zeros(1), sc.gaps])[None, :]) % tr.length
+        # Lateral start: ego uniform in a fraction of the free half-width; opponents on their line.
+        w_l = interp_at(tr, tr.w_left, s_ego)
+        w_r = interp_at(tr, tr.w_right, s_ego)
+        margin = 0.5 * vp.width + 0.3
+        u = jax.random.uniform(k_d, (G,), minval=-1.0, maxval=1.0) * sc.ego_lateral
+        d_ego = jnp.where(u > 0, u * (w_l - margin), u * (w_r - margin))
+        lat_off = jax.random.uniform(k_o, (G, C), minval=sc.opp_lateral[0], maxval=sc.opp_lateral[1])
+        lat_off = lat_off.at[:, 0].set(0.0)
+        d_opp = interp_at(tr, params.driver.line_offset, s_all) + lat_off
+        d_all = d_opp.at[:, 0].set(d_ego)
+        pos, yaw = pose_at(tr, s_all, d_all)
+        v_ego = jax.random.uniform(k_v, (G,), minval=sc.ego_speed[0], maxval=sc.ego_speed[1])
+        pace = jax.random.uniform(k_p, (G, C), minval=sc.pace[0], maxval=sc.pace[1])
+        pace = pace.at[:, 0].set(1.0)
+        v_opp = pace * interp_at(tr, params.driver.speed, s_all)
+        speed = v_opp.at[:, 0].set(v_ego)
+        active = jnp.concatenate([jnp.ones((G, 1), bool),
+                                  jnp.broadcast_to(jnp.arange(M) < sc.n_active, (G, M))], axis=1)
+        # Inactive cars are parked far away so nothing can ever touch or see them.
+        pos = jnp.where(active[..., None], pos, 1e6)
+        car = CarState.at_rest(pos, yaw, speed)
+        z = jnp.zeros((G, C))
+        inf = jnp.full((G, C), jnp.inf)
+        return WorldState(
+            car=car, idx=index_at(tr, s_all), s=s_all, progress=z, active=active, pace=pace,
+            lat_offset=lat_off, prev_steer=jnp.zeros(G), t=jnp.zeros(G, jnp.int32),
+            rho_w=z, rho_c=z, wall_time=z, car_time=z, laps=jnp.zeros((G, C), jnp.int32),
+            lap_clock=z, crossed=jnp.zeros((G, C), bool), last_lap=inf, best_lap=inf)
+
+    # ------------------------------------------------------------------ step
+    def step(self, key, state: WorldState, action, params: EnvParams):
+        """One 0.1 s control step for the whole world, with auto-reset.
+
+        Args:
+          action: (G, 2) ego actions; clipped to range, NaN/inf replaced by 0 (counted in info).
+        Returns:
+          (state, obs (G, 96), reward (G,), terminated (G,), truncated (G,), info dict).
+        """
+        G, C = self.n_groups, self.n_cars
+        tr, vp = params.track, params.vehicle
+        k_drv, k_reset = jax.random.split(key)
+        action = jnp.asarray(action, jnp.float32).reshape(G, 2)
+        finite = jnp.isfinite(action)
+        n_bad = jnp.sum(~finite)
+        action = jnp.where(finite, action, 0.0)
+        ego_cmd = jnp.stack([jnp.clip(action[:, 0], -vp.max_steer, vp.max_steer),
+                             jnp.clip(action[:, 1], -1.0, 1.0)], -1)
+        if C > 1:
+            opp_cmd = self.driver(k_drv, state, params)[:, 1:]
+            opp_cmd = jnp.where(jnp.isfinite(opp_cmd), opp_cmd, 0.0)
+            cmd = jnp.concatenate([ego_cmd[:, None], opp_cmd], axis=1)
+        else:
+            cmd = ego_cmd[:, None]
+        steer_cmd = jnp.clip(cmd[..., 0], -vp.max_steer, vp.max_steer)
+        w_cmd = jnp.clip(cmd[..., 1], -1.0, 1.0)
+
+        vel0 = state.car.world_velocity()
+        dt = DT / self.substeps
+        active = state.active
+
+        def sub(_, carry):
+            car, idx, wall_n, car_n = carry
+            new = substep(car, steer_cmd, w_cmd, vp, dt)
+            new = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
+                new, car)
+            new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
+            hit_w = hit_w & active
+            if C > 1:
+                new, hit_c = car_contact(new, active, vp)
+            else:
+                hit_c = jnp.zeros_like(hit_w)
+            return new, idx, wall_n + hit_w, car_n + hit_c
+
+        zero_n = jnp.zeros((G, C), jnp.int32)
+        car, idx, wall_n, car_n = jax.lax.fori_loop(
+            0, self.substeps, sub, (state.car, state.idx, zero_n, zero_n))
+        s_new, _, idx = project(tr, car.pos, idx, window=2)
+        ds = wrap_progress(s_new - state.s, tr.length) * active
+        rho_w = (wall_n > 0).astype(jnp.float32)
+        rho_c = (car_n > 0).astype(jnp.float32)
+
+        # Laps: a forward crossing of s = 0 ends a lap; the first one starts the flying lap.
+        fwd_cross = (ds > 0) & (s_new < state.s)
+        bwd_cross = (ds < 0) & (s_new > state.s)
+        # Time of the crossing inside the step, by linear interpolation of progress.
+        frac = jnp.where(fwd_cross, (tr.length - state.s) / jnp.maximum(ds, 1e-6), 1.0)
+        lap_time = state.lap_clock + frac * DT
+        done_lap = fwd_cross & state.crossed
+        last_lap = jnp.where(done_lap, lap_time, state.last_lap)
+        best_lap = jnp.where(done_lap, jnp.minimum(state.best_lap, lap_time), state.best_lap)
+        lap_clock = jnp.where(fwd_cross, (1.0 - frac) * DT, state.lap_clock + DT)
+
+        new_state = state.replace(
+            car=car, idx=idx, s=s_new, progress=state.progress + ds,
+            prev_steer=ego_cmd[:, 0], t=state.t + 1, rho_w=rho_w, rho_c=rho_c,
+            wall_time=state.wall_time + wall_n * dt, car_time=state.car_time + car_n * dt,
+            laps=state.laps + fwd_cross.astype(jnp.int32) - bwd_cross.astype(jnp.int32),
+            lap_clock=lap_clock, crossed=state.crossed | fwd_cross, last_lap=last_lap,
+            best_lap=best_lap)
+
+        # Body-frame acceleration of the ego over the step.
+        acc_w = (car.world_velocity()[:, 0] - vel0[:, 0]) / DT
+        cy, sy = jnp.cos(car.yaw[:, 0]), jnp.sin(car.yaw[:, 0])
+        acc_b = jnp.stack([acc_w[:, 0] * cy + acc_w[:, 1] * sy, -acc_w[:, 0] * sy + acc_w[:, 1] * cy], -1)
+        obs = self._observe(new_state, params, acc_b)
+
+        speed = car.speed[:, 0]
+        reward, term = overtaking_reward(
+            ds[:, 0], rho_w[:, 0], rho_c[:, 0], speed, s_new[:, 0], s_new[:, 1:], ds[:, 1:],
+            active[:, 1:].astype(jnp.float32), tr.length, params.reward)
+
+        truncated = new_state.t >= params.max_steps
+        terminated = jnp.zeros(G, bool)
+        done = truncated | terminated
+        info = {
+            "final_obs": obs,
+            "n_nonfinite_actions": n_bad,
+            "progress": ds[:, 0],
+            "speed": speed,
+            "rho_w": rho_w[:, 0],
+            "rho_c": rho_c[:, 0],
+            "overtake_term": term,
+            "wall_time": new_state.wall_time[:, 0],
+            "car_time": new_state.car_time[:, 0],
+            "lap_time": jnp.where(done_lap[:, 0], lap_time[:, 0], jnp.nan),
+            "episode_progress": new_state.progress[:, 0],
+        }
+
+        def do_reset(ns):
+            fresh = self._reset_state(k_reset, params)
+            merged = jax.tree_util.tree_map(
+                lambda f, o: jnp.where(done.reshape(done.shape + (1,) * (f.ndim - 1)), f, o), fresh, ns)
+            obs_r = self._observe(merged, params, jnp.where(done[:, None], 0.0, acc_b))
+            return merged, jnp.where(done[:, None], obs_r, obs)
+
+        new_state, obs = jax.lax.cond(jnp.any(done), do_reset, lambda ns: (ns, obs), new_state)
+        return new_state, obs, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, state: WorldState, params: EnvParams, acc_b):
+        """The 96-dim observation of every ego (layout in sensors/observation.py)."""
+        tr, vp = params.track, params.vehicle
+        car = jax.tree_util.tree_map(lambda a: a[:, 0], state.car)
+        G = self.n_groups
+        tan = interp_at(tr, tr.tangent, state.s[:, 0])
+        theta = car.yaw - jnp.arctan2(tan[:, 1], tan[:, 0])
+        theta = jnp.arctan2(jnp.sin(theta), jnp.cos(theta))
+        if self.n_cars > 1:
+            others = footprint_corners(state.car.pos[:, 1:], state.car.yaw[:, 1:], vp)
+            omask = state.active[:, 1:]
+        else:
+            others = jnp.zeros((G, 0, 4, 2))
+            omask = jnp.zeros((G, 0), bool)
+        dist = lidar.scan(tr, car.pos, car.yaw, state.idx[:, 0], others, omask, self.lidar_window)
+        speed = jnp.maximum(car.speed, 1.0)
+        curv = interp_at(tr, tr.kappa, state.s[:, 0:1] + jnp.asarray(CURV_TIMES, jnp.float32) * speed[:, None])
+        z = jnp.zeros(G)
+        return jnp.concatenate([
+            jnp.stack([car.vx, car.vy, z, acc_b[:, 0], acc_b[:, 1], z, theta], -1),
+            dist,
+            jnp.stack([state.prev_steer, state.rho_w[:, 0], state.rho_c[:, 0]], -1),
+            curv,
+        ], axis=-1)

@@ -1,0 +1,34 @@
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+
+@pytest.fixture(scope="session")
+def stadium():
+    """A 2-straight stadium track: straights of 600 m along x, semicircles of radius 100 m,
+    10 m wide (5 m each side). The middle of the bottom straight (x = 0, y = -100) is exactly
+    straight, which lidar and wall tests use."""
+    from gtsjax.track import make_track
+
+    pts = []
+    for x in np.arange(-300.0, 300.0, 4.0):
+        pts.append((x, -100.0))
+    for a in np.arange(-np.pi / 2, np.pi / 2, 4.0 / 100.0):
+        pts.append((300.0 + 100 * np.cos(a), 100 * np.sin(a)))
+    for x in np.arange(300.0, -300.0, -4.0):
+        pts.append((x, 100.0))
+    for a in np.arange(np.pi / 2, 3 * np.pi / 2, 4.0 / 100.0):
+        pts.append((-300.0 + 100 * np.cos(a), 100 * np.sin(a)))
+    pts = np.array(pts)
+    n = len(pts)
+    return make_track(pts, np.full(n, 5.0), np.full(n, 5.0), name="stadium")
+
+
+@pytest.fixture(scope="session")
+def expressway():
+    from gtsjax.track import get_track
+
+    return get_track("expressway")

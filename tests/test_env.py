@@ -1,0 +1,157 @@
+"""The world: determinism, batching, auto-reset, sanitised actions, no recompiles, contact."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gtsjax.env import Env, RewardParams
+from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+
+def _roll(env, params, key, n=5, act=None):
+    state, obs = env.reset(key, params)
+    step = jax.jit(env.step)
+    act = jnp.tile(jnp.array([0.05, 0.7]), (env.n_groups, 1)) if act is None else act
+    outs = []
+    for i in range(n):
+        state, obs, r, te, tr, info = step(jax.random.fold_in(key, i), state, act, params)
+        outs.append((obs, r))
+    return state, outs
+
+
+@pytest.fixture(scope="module")
+def small(expressway):
+    env = Env.for_track(expressway, n_sims=1, n_egos=4, n_opponents=1)
+    return env, env.default_params(expressway, scenario="stage2")
+
+
+def test_same_key_gives_identical_arrays_and_another_key_differs(small):
+    env, params = small
+    s1, o1 = _roll(env, params, jax.random.key(3))
+    s2, o2 = _roll(env, params, jax.random.key(3))
+    s3, o3 = _roll(env, params, jax.random.key(4))
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not np.array_equal(np.asarray(s1.car.pos), np.asarray(s3.car.pos))
+
+
+def test_batched_step_equals_single_group_steps(small, expressway):
+    env, params = small
+    state, _ = env.reset(jax.random.key(0), params)
+    act = jnp.array([[0.1, 1.0], [-0.2, 0.5], [0.0, -1.0], [0.3, 0.2]])
+    key = jax.random.key(9)
+    batched = jax.jit(env.step)(key, state, act, params)
+    one = Env.for_track(expressway, n_sims=1, n_egos=1, n_opponents=1)
+    step1 = jax.jit(one.step)
+    for g in range(4):
+        sg = jax.tree_util.tree_map(lambda x: x[g:g + 1], state)
+        out = step1(key, sg, act[g:g + 1], params)
+        np.testing.assert_allclose(np.asarray(out[1]), np.asarray(batched[1][g:g + 1]), rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(np.asarray(out[0].car.pos), np.asarray(batched[0].car.pos[g:g + 1]), atol=1e-4)
+
+
+def test_jitted_step_equals_unjitted(small):
+    env, params = small
+    state, _ = env.reset(jax.random.key(1), params)
+    act = jnp.tile(jnp.array([0.1, 1.0]), (4, 1))
+    a = jax.jit(env.step)(jax.random.key(2), state, act, params)
+    b = env.step(jax.random.key(2), state, act, params)
+    np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[1]), rtol=1e-5, atol=1e-4)
+
+
+def test_observation_has_table_one_layout(small):
+    env, params = small
+    state, obs = env.reset(jax.random.key(0), params)
+    assert obs.shape == (4, OBS_DIM)
+    lid = np.asarray(obs[:, 7:79])
+    assert np.all(lid > 0) and np.all(lid <= 20.0)
+    np.testing.assert_allclose(np.asarray(obs[:, 0]), np.asarray(state.car.vx[:, 0]), rtol=1e-6)
+
+
+def test_nonfinite_and_out_of_range_actions_are_replaced_clipped_and_counted(small):
+    env, params = small
+    state, _ = env.reset(jax.random.key(0), params)
+    act = jnp.array([[jnp.nan, 1.0], [jnp.inf, -jnp.inf], [50.0, -50.0], [0.0, 0.0]])
+    new, obs, r, te, tr, info = jax.jit(env.step)(jax.random.key(1), state, act, params)
+    assert int(info["n_nonfinite_actions"]) == 3
+    assert np.all(np.isfinite(np.asarray(obs)))
+    assert np.isclose(float(new.prev_steer[2]), float(params.vehicle.max_steer))
+    assert float(new.prev_steer[0]) == 0.0
+
+
+def test_truncation_resets_inside_jit_with_a_fresh_start_and_keeps_final_obs(expressway):
+    env = Env.for_track(expressway, n_sims=1, n_egos=3, n_opponents=0)
+    params = env.default_params(expressway, max_steps=3)
+    state, _ = env.reset(jax.random.key(0), params)
+    step = jax.jit(env.step)
+    act = jnp.tile(jnp.array([0.0, 1.0]), (3, 1))
+    starts = []
+    for i in range(7):
+        state, obs, r, te, tr, info = step(jax.random.key(100 + i), state, act, params)
+        if bool(tr[0]):
+            assert np.all(np.asarray(state.t) == 0)
+            assert not np.allclose(np.asarray(obs), np.asarray(info["final_obs"]))
+            starts.append(np.asarray(state.s[:, 0]))
+    assert len(starts) == 2
+    assert not np.allclose(starts[0], starts[1])  # each reset draws a new start
+
+
+def test_changing_traced_params_never_recompiles(expressway):
+    env = Env.for_track(expressway, n_sims=1, n_egos=2, n_opponents=1)
+    p1 = env.default_params(expressway, scenario="stage1")
+    step = jax.jit(env.step)
+    state, _ = env.reset(jax.random.key(0), p1)
+    act = jnp.zeros((2, 2))
+    step(jax.random.key(1), state, act, p1)
+    p2 = env.default_params(expressway, scenario="stage2", reward=RewardParams.overtaking(0.01, 0.01))
+    p2 = p2.replace(vehicle=p2.vehicle.replace(mu=jnp.float32(1.3)))
+    step(jax.random.key(1), state, act, p2)
+    assert step._cache_size() == 1
+
+
+def test_stage_two_scenario_places_one_opponent_200m_ahead(expressway):
+    env = Env.for_track(expressway, n_sims=1, n_egos=8, n_opponents=1)
+    params = env.default_params(expressway, scenario="stage2")
+    state, _ = env.reset(jax.random.key(5), params)
+    from gtsjax.track import wrap_progress
+
+    gap = np.asarray(wrap_progress(state.s[:, 1] - state.s[:, 0], expressway.length))
+    np.testing.assert_allclose(gap, 200.0, atol=0.5)
+    assert np.all(np.asarray(state.active))
+    # Starts are spread over the track.
+    assert np.ptp(np.asarray(state.s[:, 0])) > 0.3 * float(expressway.length)
+
+
+def test_wall_never_tunnelled_head_on_at_300_kmh(stadium):
+    env = Env.for_track(stadium, n_sims=1, n_egos=2, n_opponents=0)
+    params = env.default_params(stadium)
+    state, _ = env.reset(jax.random.key(0), params)
+    # Both cars mid-straight (y = -100), pointing straight at the left (inner) or right wall.
+    pos = jnp.array([[[0.0, -100.0]], [[10.0, -100.0]]])
+    yaw = jnp.array([[np.pi / 2], [-np.pi / 2]])
+    from gtsjax.track import project_global
+
+    s, d, idx = project_global(stadium, pos)
+    state = state.replace(car=state.car.replace(pos=pos, yaw=yaw, vx=jnp.full((2, 1), 300 / 3.6),
+                                                vy=jnp.zeros((2, 1))), s=s, idx=idx)
+    step = jax.jit(env.step)
+    hit = []
+    for i in range(30):
+        state, obs, r, te, tr, info = step(jax.random.key(i), state, jnp.array([[0.0, 1.0], [0.0, 1.0]]), params)
+        _, d, _ = project_global(stadium, state.car.pos)
+        assert np.all(np.abs(np.asarray(d)) < 5.0 - 0.85), np.asarray(d)
+        hit.append(np.asarray(info["rho_w"]))
+    assert np.all(hit[0] == 1.0)
+    assert np.all(np.isfinite(np.asarray(obs)))
+
+
+def test_normalizer_zscores_features_and_minmax_scales_lidar(small):
+    env, params = small
+    state, obs = env.reset(jax.random.key(0), params)
+    norm = ObsNormalizer.fit(obs)
+    z = np.asarray(norm(obs))
+    assert np.all(np.isfinite(z))
+    np.testing.assert_allclose(z[:, 7:79], np.asarray(obs[:, 7:79]) / 20.0, rtol=1e-6)
+    # v_z is constant 0: std falls back to 1, no division by zero.
+    assert float(norm.std[2]) == 1.0 and np.allclose(z[:, 2], 0.0)

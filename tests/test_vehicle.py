@@ -1,0 +1,84 @@
+"""Physics properties of the car model (property-based where it matters)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gtsjax.vehicle import CarState, audi_tt_cup, substep
+from gtsjax.vehicle.figures import PUBLISHED, published_figures
+
+P = audi_tt_cup()
+DT = 0.01
+
+
+@jax.jit
+def _drive(car, steer_seq, w_seq):
+    def body(c, a):
+        c = substep(c, a[0], a[1], P, DT)
+        return c, (c.pos, c.yaw, c.vx)
+
+    return jax.lax.scan(body, car, jnp.stack([steer_seq, w_seq], -1))
+
+
+def _car(speed):
+    return CarState.at_rest(jnp.zeros(2), jnp.zeros(()), speed=jnp.float32(speed))
+
+
+finite_f = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=32)
+
+
+@settings(max_examples=25, deadline=None)
+@given(speed=st.floats(0.0, 90.0), steer=st.lists(st.floats(-0.6, 0.6), min_size=50, max_size=50),
+       w=st.lists(st.floats(-1.0, 1.0), min_size=50, max_size=50))
+def test_state_stays_finite_and_speed_never_negative(speed, steer, w):
+    # Inputs in the env's sanitised range (the env clips/replaces anything else, tested in test_env).
+    car, (pos, yaw, vx) = _drive(_car(speed), jnp.repeat(jnp.array(steer), 4), jnp.repeat(jnp.array(w), 4))
+    for leaf in jax.tree_util.tree_leaves(car):
+        assert np.all(np.isfinite(leaf))
+    assert np.all(np.asarray(vx) >= 0.0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(steer=st.floats(-0.5, 0.5), brake=st.floats(-1.0, 0.0))
+def test_car_at_rest_with_no_throttle_stays_at_rest(steer, brake):
+    car, (pos, yaw, vx) = _drive(_car(0.0), jnp.full(300, steer), jnp.full(300, brake))
+    assert np.allclose(np.asarray(pos), 0.0, atol=1e-6)
+    assert np.allclose(np.asarray(vx), 0.0)
+
+
+def test_braking_stops_the_car_and_never_reverses():
+    car, (pos, yaw, vx) = _drive(_car(30.0), jnp.zeros(600), jnp.full(600, -1.0))
+    vx = np.asarray(vx)
+    assert vx[-1] == 0.0 and np.all(vx >= 0)
+    x = np.asarray(pos)[:, 0]
+    assert np.all(np.diff(x) >= -1e-6)  # never moves backwards
+
+
+@settings(max_examples=10, deadline=None)
+@given(seq=st.lists(st.floats(-0.5, 0.5), min_size=20, max_size=20), speed=st.floats(5.0, 60.0))
+def test_mirrored_steering_mirrors_the_path(seq, speed):
+    steer = jnp.repeat(jnp.array(seq, jnp.float32), 10)
+    w = jnp.full(steer.shape, 0.3)
+    _, (p1, y1, _) = _drive(_car(speed), steer, w)
+    _, (p2, y2, _) = _drive(_car(speed), -steer, w)
+    np.testing.assert_allclose(np.asarray(p1[:, 0]), np.asarray(p2[:, 0]), atol=1e-3)
+    np.testing.assert_allclose(np.asarray(p1[:, 1]), -np.asarray(p2[:, 1]), atol=1e-3)
+    np.testing.assert_allclose(np.sin(np.asarray(y1)), -np.sin(np.asarray(y2)), atol=1e-4)
+
+
+@settings(max_examples=10, deadline=None)
+@given(speed=st.floats(5.0, 80.0))
+def test_coasting_decelerates(speed):
+    _, (_, _, vx) = _drive(_car(speed), jnp.zeros(200), jnp.zeros(200))
+    vx = np.asarray(vx)
+    assert np.all(np.diff(vx) <= 1e-5) and vx[-1] < speed
+
+
+def test_model_matches_published_figures():
+    fig = published_figures(P)
+    assert abs(fig["zero_to_100_kmh_s"] - PUBLISHED["zero_to_100_kmh_s"]) < 0.5
+    assert abs(fig["top_speed_kmh"] - PUBLISHED["top_speed_kmh"]) < 15
+    assert abs(fig["braking_100_0_m"] - PUBLISHED["braking_100_0_m"]) < 5
+    assert 1.2 < fig["peak_lateral_g"] < 1.7
