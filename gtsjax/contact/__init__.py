@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from gtsjax.track.geometry import Track, interp_at, project
+from gtsjax.track.geometry import Track, project_frame
 from gtsjax.vehicle.dynamics import CarState
 from gtsjax.vehicle.params import VehicleParams
 
@@ -41,11 +42,8 @@ def wall_contact(track: Track, car: CarState, idx, p: VehicleParams):
       (car, idx, s, d, hit): corrected car, updated index, arc length and lateral offset of the
       CoG after correction, and a (...,) bool flag.
     """
-    s, d, idx = project(track, car.pos, idx, window=3)
-    nrm = interp_at(track, track.normal, s)
-    nrm = nrm / jnp.linalg.norm(nrm, axis=-1, keepdims=True)
-    w_l = interp_at(track, track.w_left, s)
-    w_r = interp_at(track, track.w_right, s)
+    # A substep moves a car at most ~1.5 m (150 m/s x 10 ms): +-2 points at 2 m spacing is enough.
+    s, d, idx, nrm, w_l, w_r = project_frame(track, car.pos, idx, window=2)
     corners = footprint_corners(car.pos, car.yaw, p)  # (..., 4, 2)
     d_c = d[..., None] + jnp.sum((corners - car.pos[..., None, :]) * nrm[..., None, :], -1)
     pen_l = jnp.maximum(jnp.max(d_c, -1) - w_l, 0.0)  # beyond the left wall
@@ -89,32 +87,32 @@ def _discs(pos, yaw, p: VehicleParams):
 def car_contact(car: CarState, active, p: VehicleParams):
     """Resolve contacts between the C cars of each group (cars of other groups never interact).
 
+    Only the C (C - 1) / 2 unordered pairs are evaluated (1 pair for C = 2, 15 for C = 6).
+
     Args:
       car: CarState with batch shape (G, C); active: (G, C) bool (inactive cars take no part).
     Returns:
       (car, hit): corrected cars and a (G, C) bool flag.
     """
-    disc, rad = _discs(car.pos, car.yaw, p)  # (G, C, 3, 2)
     n_cars = car.pos.shape[-2]
-    # Pairwise disc offsets: (G, C, C, 3, 3, 2); tiny C (2..6) keeps this cheap.
-    delta = disc[:, :, None, :, None, :] - disc[:, None, :, None, :, :]
-    dist = jnp.sqrt(jnp.sum(delta**2, -1) + 1e-12)
-    pen = jnp.maximum(2.0 * rad - dist, 0.0)
-    pair = active[:, :, None] & active[:, None, :] & ~jnp.eye(n_cars, dtype=bool)
-    pen = pen * pair[..., None, None]
-    nrm = delta / dist[..., None]  # from car j towards car i
-    # Each car moves half the penetration away from each partner (equal masses).
-    push = jnp.sum(0.5 * pen[..., None] * nrm, axis=(2, 3, 4)) / 3.0
-    pen_pair = jnp.max(pen, axis=(3, 4))  # (G, C, C)
-    hit = jnp.any(pen_pair > 0, axis=-1)
-    # Impulse along the mean contact normal of each pair, removing the approach speed.
-    w = pen[..., None] * nrm
-    n_pair = jnp.sum(w, axis=(3, 4))
-    n_pair = n_pair / jnp.maximum(jnp.linalg.norm(n_pair, axis=-1, keepdims=True), 1e-9)
+    ii, jj = np.triu_indices(n_cars, k=1)  # static pair list
+    disc, rad = _discs(car.pos, car.yaw, p)  # (G, C, 3, 2)
+    delta = disc[:, ii, :, None, :] - disc[:, jj, None, :, :]  # (G, P, 3, 3, 2), from j to i
+    dist2 = jnp.sum(delta**2, -1)
+    pen = jnp.maximum(2.0 * rad - jnp.sqrt(dist2 + 1e-12), 0.0)
+    pen = pen * (active[:, ii] & active[:, jj])[..., None, None]
+    pen_pair = jnp.max(pen, axis=(-1, -2))  # (G, P)
+    touching = pen_pair > 0
+    # Pair normal: penetration-weighted mean of the disc normals (from j towards i).
+    n_pair = jnp.sum(pen[..., None] * delta * jax.lax.rsqrt(dist2 + 1e-12)[..., None], axis=(-2, -3))
+    n_pair = n_pair * jax.lax.rsqrt(jnp.sum(n_pair**2, -1, keepdims=True) + 1e-18)
     vel = car.world_velocity()  # (G, C, 2)
-    rel = vel[:, :, None, :] - vel[:, None, :, :]  # v_i - v_j
-    vn = jnp.sum(rel * n_pair, -1)
-    approach = jnp.where((pen_pair > 0) & (vn < 0), vn, 0.0)
-    dv = -0.5 * (1.0 + CAR_RESTITUTION) * jnp.sum(approach[..., None] * n_pair, axis=2)
-    car = _set_world_velocity(car.replace(pos=car.pos + push), vel + dv)
+    vn = jnp.sum((vel[:, ii] - vel[:, jj]) * n_pair, -1)
+    # Equal masses: each car takes half the separation and half the impulse.
+    sep = 0.5 * pen_pair[..., None] * n_pair
+    imp = jnp.where(touching & (vn < 0), -0.5 * (1.0 + CAR_RESTITUTION) * vn, 0.0)[..., None] * n_pair
+    d_pos = jnp.zeros_like(car.pos).at[:, ii].add(sep).at[:, jj].add(-sep)
+    d_vel = jnp.zeros_like(vel).at[:, ii].add(imp).at[:, jj].add(-imp)
+    hit = jnp.zeros(active.shape, bool).at[:, ii].max(touching).at[:, jj].max(touching)
+    car = _set_world_velocity(car.replace(pos=car.pos + d_pos), vel + d_vel)
     return car, hit

@@ -25,8 +25,13 @@ def beam_angles(n_beams: int = N_BEAMS, fov_deg: float = FOV_DEG) -> jax.Array:
 
 
 def window_for(ds: float, range_m: float = RANGE_M) -> int:
-    """Half-width (in points) of the boundary window that covers the lidar range."""
-    return int(math.ceil((range_m + 4.0) / float(ds))) + 1
+    """Half-width (in points) of the boundary window that covers the lidar range.
+
+    A wall point 20 m away in a straight line can be further along the centre line on the inside
+    of a corner (inner wall radius / centre radius >= 0.88 for R >= 45 m, 6 m half-width), plus
+    up to one point of offset between the car and its nearest index: 20 / 0.88 + ds ~ 23 m + ds.
+    """
+    return int(math.ceil((range_m / 0.88) / float(ds))) + 1
 
 
 def _cross(a, b):
@@ -34,7 +39,7 @@ def _cross(a, b):
 
 
 def ray_segments(origin, dirs, seg_a, seg_b, seg_mask=None, max_range: float = RANGE_M):
-    """Distance along each ray to the nearest segment.
+    """Distance along each ray to the nearest segment (general directions; reference version).
 
     Args:
       origin: (..., 2); dirs: (..., B, 2) unit directions; seg_a, seg_b: (..., S, 2);
@@ -56,12 +61,43 @@ def ray_segments(origin, dirs, seg_a, seg_b, seg_mask=None, max_range: float = R
     return jnp.minimum(jnp.min(t, axis=-1), max_range)
 
 
-def wall_segments(track: Track, idx, window: int):
-    """(..., 2*(2*window), 2) start and end points of the boundary segments near `idx`."""
+def body_frame_rays(pos, yaw, seg_a, seg_b, seg_mask, cos_b, sin_b, max_range: float = RANGE_M):
+    """Fast path of `ray_segments` for beams at fixed body-frame angles.
+
+    The segments are moved into each car's body frame once, so that per (segment, beam) only the
+    two cross products with the constant beam direction remain (cross(w, e) does not depend on the
+    beam). The work array is laid out (E, S, B) and reduced over S, so the beam axis stays
+    contiguous and vectorises (about 2x faster than (E, B, S) on a CPU). A zero denominator gives
+    inf/NaN, which fails every comparison and so counts as a miss.
+    Shapes: pos (E, 2), yaw (E,), seg_a/b (E, S, 2), seg_mask (E, S) or None, cos_b/sin_b (B,).
+    Returns (E, B).
+    """
+    c, s = jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]
+    wa = seg_a - pos[:, None, :]
+    e = seg_b - seg_a
+    ax, ay = wa[..., 0] * c + wa[..., 1] * s, -wa[..., 0] * s + wa[..., 1] * c  # (E, S)
+    ex, ey = e[..., 0] * c + e[..., 1] * s, -e[..., 0] * s + e[..., 1] * c
+    tn = ax * ey - ay * ex  # cross(w, e)
+    if seg_mask is not None:
+        tn = jnp.where(seg_mask, tn, jnp.nan)  # masked segments never hit
+    cb, sb = cos_b[None, None, :], sin_b[None, None, :]
+    inv = 1.0 / (cb * ey[..., None] - sb * ex[..., None])  # 1 / cross(d, e): (E, S, B)
+    t = tn[..., None] * inv
+    u = (ax[..., None] * sb - ay[..., None] * cb) * inv  # cross(w, d) / cross(d, e)
+    t = jnp.where((t >= 0.0) & (u >= 0.0) & (u <= 1.0), t, max_range)
+    return jnp.minimum(jnp.min(t, axis=1), max_range)
+
+
+def wall_segments(track: Track, idx, window: int, stride: int = 1):
+    """(..., 2 * n, 2) start and end points of the boundary segments near `idx`.
+
+    With stride k every k-th boundary point is used (chords k times longer: fewer segments, a
+    chord error of (k ds)^2 / (8 R), 4 cm for k = 2, ds = 2 m, R = 50 m).
+    """
     n = track.xy.shape[0]
-    offs = jnp.arange(-window, window, dtype=jnp.int32)
+    offs = jnp.arange(-window, window, stride, dtype=jnp.int32)
     i0 = (idx[..., None] + offs) % n
-    i1 = (i0 + 1) % n
+    i1 = (i0 + stride) % n
     a = jnp.concatenate([track.left[i0], track.right[i0]], axis=-2)
     b = jnp.concatenate([track.left[i1], track.right[i1]], axis=-2)
     return a, b
@@ -76,20 +112,19 @@ def car_segments(corners):
 
 
 def scan(track: Track, pos, yaw, idx, others_corners, others_mask, window: int,
-         angles=None, max_range: float = RANGE_M):
+         angles=None, max_range: float = RANGE_M, stride: int = 1):
     """Lidar distances for egos.
 
     Args:
       pos: (E, 2), yaw: (E,), idx: (E,) ego centre-line index.
       others_corners: (E, K, 4, 2) footprints of the other cars of each ego's group.
       others_mask: (E, K) bool, active cars.
+      stride: use every stride-th boundary point (see `wall_segments`).
     Returns:
       (E, B) distances in metres, in (0, max_range].
     """
     angles = beam_angles() if angles is None else angles
-    ang = yaw[..., None] + angles
-    dirs = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # (E, B, 2)
-    wa, wb = wall_segments(track, idx, window)
+    wa, wb = wall_segments(track, idx, window, stride)
     if others_corners.shape[-3] > 0:
         ca, cb = car_segments(others_corners)
         cmask = jnp.repeat(others_mask, 4, axis=-1)
@@ -98,4 +133,4 @@ def scan(track: Track, pos, yaw, idx, others_corners, others_mask, window: int,
         mask = jnp.concatenate([jnp.ones(wa.shape[:-1], bool), cmask], axis=-1)
     else:
         a, b, mask = wa, wb, None
-    return ray_segments(pos, dirs, a, b, mask, max_range)
+    return body_frame_rays(pos, yaw, a, b, mask, jnp.cos(angles), jnp.sin(angles), max_range)

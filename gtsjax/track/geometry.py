@@ -218,6 +218,15 @@ def project(track: Track, pos: jax.Array, idx: jax.Array, window: int = 4):
     Returns:
       s: (...,) arc length in [0, L); d: (...,) lateral offset, + left; idx: (...,) new nearest index.
     """
+    s, d, idx, _, _, _ = project_frame(track, pos, idx, window)
+    return s, d, idx
+
+
+def project_frame(track: Track, pos: jax.Array, idx: jax.Array, window: int = 4):
+    """`project` plus the local frame at the foot point, sharing one set of gathers.
+
+    Returns (s, d, idx, normal (..., 2), w_left (...,), w_right (...,)).
+    """
     n = track.xy.shape[0]
     offs = jnp.arange(-window, window + 1, dtype=jnp.int32)
     cand = (idx[..., None] + offs) % n  # (..., W)
@@ -231,36 +240,42 @@ def project_global(track: Track, pos: jax.Array):
     """Projection by searching every point (use once, e.g. at reset). Shapes as `project`."""
     d2 = jnp.sum((track.xy - pos[..., None, :]) ** 2, axis=-1)
     best = jnp.argmin(d2, axis=-1).astype(jnp.int32)
-    return _refine(track, pos, best)
+    s, d, idx, _, _, _ = _refine(track, pos, best)
+    return s, d, idx
 
 
 def _refine(track: Track, pos, best):
-    """Exact foot point on the segment best->best+1 or best-1->best, whichever is nearer."""
+    """Exact foot point on the segment best->best+1 or best-1->best, whichever is nearer.
+
+    Returns (s, d, idx, normal, w_left, w_right) at the foot point.
+    """
     n = track.xy.shape[0]
     nxt = (best + 1) % n
     prv = (best - 1) % n
+    p_prv, p_best, p_nxt = track.xy[prv], track.xy[best], track.xy[nxt]
 
-    def on_seg(i, j):
-        a = track.xy[i]
-        b = track.xy[j]
+    def on_seg(a, b):
         e = b - a
         t = jnp.clip(jnp.sum((pos - a) * e, -1) / jnp.maximum(jnp.sum(e * e, -1), 1e-9), 0.0, 1.0)
         foot = a + t[..., None] * e
-        return t, jnp.sum((pos - foot) ** 2, -1)
+        return t, foot, jnp.sum((pos - foot) ** 2, -1)
 
-    t_f, e_f = on_seg(best, nxt)
-    t_b, e_b = on_seg(prv, best)
+    t_f, foot_f, e_f = on_seg(p_best, p_nxt)
+    t_b, foot_b, e_b = on_seg(p_prv, p_best)
     fwd = e_f <= e_b
     base = jnp.where(fwd, best, prv)
     t = jnp.where(fwd, t_f, t_b)
+    foot = jnp.where(fwd[..., None], foot_f, foot_b)
     s = (track.s[base] + t * track.ds) % track.length
     # Lateral offset from the interpolated normal, so d is continuous along the track.
     i1 = (base + 1) % n
-    nrm = track.normal[base] * (1 - t)[..., None] + track.normal[i1] * t[..., None]
+    tt = t[..., None]
+    nrm = track.normal[base] * (1 - tt) + track.normal[i1] * tt
     nrm = nrm / jnp.linalg.norm(nrm, axis=-1, keepdims=True)
-    foot = track.xy[base] * (1 - t)[..., None] + track.xy[i1] * t[..., None]
     d = jnp.sum((pos - foot) * nrm, -1)
-    return s, d, best.astype(jnp.int32)
+    w_l = track.w_left[base] * (1 - t) + track.w_left[i1] * t
+    w_r = track.w_right[base] * (1 - t) + track.w_right[i1] * t
+    return s, d, best.astype(jnp.int32), nrm, w_l, w_r
 
 
 def interp_at(track: Track, field: jax.Array, s: jax.Array) -> jax.Array:
