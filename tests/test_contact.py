@@ -1,0 +1,52 @@
+"""Car-vs-car contact: overlapping cars of one group are separated; other groups never touch."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtsjax.contact import car_contact
+from gtsjax.vehicle import CarState, audi_tt_cup
+
+P = audi_tt_cup()
+
+
+def _cars(pos, yaw, vx):
+    pos = jnp.asarray(pos, jnp.float32)
+    yaw = jnp.asarray(yaw, jnp.float32)
+    return CarState.at_rest(pos, yaw, jnp.asarray(vx, jnp.float32))
+
+
+def test_rear_end_overlap_is_separated_flagged_and_closing_speed_removed():
+    # Group 0: car 1 drives at 40 m/s into car 0 (20 m/s) from 3 m behind (bodies overlap 1.2 m).
+    car = _cars([[[0.0, 0.0], [-3.0, 0.0]]], [[0.0, 0.0]], [[20.0, 40.0]])
+    new, hit = car_contact(car, jnp.ones((1, 2), bool), P)
+    assert np.all(np.asarray(hit))
+    gap = float(new.pos[0, 0, 0] - new.pos[0, 1, 0])
+    assert gap > 3.0
+    # Momentum conserved (equal masses) and the cars no longer approach each other.
+    np.testing.assert_allclose(float(new.vx[0, 0] + new.vx[0, 1]), 60.0, rtol=1e-5)
+    assert float(new.vx[0, 1]) <= float(new.vx[0, 0]) + 1e-4
+
+
+def test_cars_apart_or_inactive_are_untouched():
+    car = _cars([[[0.0, 0.0], [-10.0, 0.0]], [[0.0, 0.0], [-3.0, 0.0]]], [[0.0, 0.0]] * 2,
+                [[20.0, 30.0]] * 2)
+    active = jnp.array([[True, True], [True, False]])
+    new, hit = car_contact(car, active, P)
+    assert not np.any(np.asarray(hit))
+    np.testing.assert_array_equal(np.asarray(new.pos), np.asarray(car.pos))
+
+
+def test_groups_never_interact():
+    # Two groups whose cars share the same coordinates: each group is its own world.
+    car = _cars([[[0.0, 0.0], [-10.0, 0.0]], [[0.0, 0.0], [10.0, 0.0]]], [[0.0, 0.0]] * 2,
+                [[20.0, 20.0]] * 2)
+    new, hit = car_contact(car, jnp.ones((2, 2), bool), P)
+    assert not np.any(np.asarray(hit))
+
+
+def test_side_by_side_overlap_pushes_cars_apart_laterally():
+    car = _cars([[[0.0, 0.0], [0.0, 1.5]]], [[0.0, 0.0]], [[30.0, 30.0]])
+    new, hit = car_contact(car, jnp.ones((1, 2), bool), P)
+    assert np.all(np.asarray(hit))
+    assert float(new.pos[0, 1, 1] - new.pos[0, 0, 1]) > 1.5
