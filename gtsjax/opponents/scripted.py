@@ -9,6 +9,8 @@ are traced.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,6 +27,9 @@ class DriverParams:
     speed: (N,) target speed profile along the line, m/s (before the pace factor).
     lookahead_min: m; lookahead_time: s (pure-pursuit lookahead = max(min, time * v)).
     speed_gain: throttle per m/s of speed error.
+    line_kappa: (N,) curvature of the line at each point, 1/m, or None (the built-in AI's
+      feed-forward; gtsjax.opponents.ai fills it).
+    ai: the built-in AI's tables and gains (`gtsjax.opponents.ai.AITables`), or None.
     """
 
     line_offset: jax.Array
@@ -32,6 +37,8 @@ class DriverParams:
     lookahead_min: jax.Array = 6.0
     lookahead_time: jax.Array = 0.5
     speed_gain: jax.Array = 0.5
+    line_kappa: jax.Array | None = None
+    ai: Any = None
 
 
 def simple_speed_profile(track: Track, a_lat: float = 12.0, a_brake: float = 9.0,
@@ -82,3 +89,12 @@ def scripted_driver(key, state, params):
     return follow_line(params.track, params.driver, car.pos, car.yaw, car.speed, state.s,
                        state.lat_offset, state.pace, params.vehicle.wheelbase,
                        params.vehicle.max_steer)
+
+
+def default_driver_params(track, vehicle=None) -> DriverParams:
+    """The built-in AI's line and speed profile when available, else the centre line."""
+    try:
+        from gtsjax.opponents.ai import ai_driver_params
+    except ImportError:
+        return centre_line_driver_params(track)
+    return ai_driver_params(track, vehicle) if vehicle is not None else ai_driver_params(track)

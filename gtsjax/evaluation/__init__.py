@@ -1,0 +1,106 @@
+"""Evaluation: time-trial laps (Table II) and overtaking runs (the paper's four metrics).
+
+Time trial: the deterministic policy drives `n_cars` cars alone, each from its own start spread
+over the lap, for `steps` steps with no reset; a flying lap is timed from one crossing of the
+start/finish line to the next. Overtaking (settings A/B): five AI cars start ahead; the metrics are
+total travel time and distance until all five are passed, car- and wall-contact time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtsjax.env import Env
+from gtsjax.track.geometry import wrap_progress
+
+
+_RUNNERS: dict = {}
+
+
+def _runner(env: Env, policy_apply, steps: int):
+    """Jitted rollout of `policy_apply(pparams, obs) -> (G, 2)`, cached so repeated evaluations
+    (new policy parameters, same shapes) never recompile."""
+    ck = (env, policy_apply, steps)
+    if ck not in _RUNNERS:
+        def body(carry, k, pparams, params):
+            st, obs = carry
+            st, obs, rew, term, trunc, info = env.step(k, st, policy_apply(pparams, obs), params)
+            return (st, obs), (info["lap_time"], info["rho_w"], info["rho_c"], info["speed"],
+                               st.s, st.progress)
+
+        @jax.jit
+        def run(key, pparams, params):
+            k0, k1 = jax.random.split(key)
+            st, obs = env.reset(k0, params)
+            (st, _), tr = jax.lax.scan(lambda c, k: body(c, k, pparams, params), (st, obs),
+                                       jax.random.split(k1, steps))
+            return st, tr
+
+        _RUNNERS[ck] = run
+    return _RUNNERS[ck]
+
+
+def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps: float = 2.2,
+               key=None, driver=None) -> dict:
+    """Best flying lap of a policy alone on the track.
+
+    `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env actions. Cars start at rest on the centre
+    line at `n_cars` random points. Returns lap_time_s (best flying lap, None if none),
+    avg_speed_kmh (over that lap), completed_laps (flying laps, all cars), wall_contact_s (mean
+    per car over the run), wall_contact_per_lap_s, lap_times_s (all flying laps).
+    """
+    kw = {} if driver is None else {"driver": driver}
+    env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, **kw)
+    steps = int(math.ceil(laps * float(track.length) / 40.0 / 0.1))  # enough at 40 m/s average
+    if params is None:
+        params = env.default_params(track)
+    params = params.replace(max_steps=jnp.int32(steps + 10),
+                            scenario=params.scenario.replace(ego_speed=jnp.array([0.0, 0.0]),
+                                                             ego_lateral=jnp.float32(0.0)))
+    key = jax.random.key(12345) if key is None else key
+    st, (lap_t, rho_w, _, speed, _, _) = _runner(env, policy_apply, steps)(key, pparams, params)
+    lap_t = np.asarray(lap_t)
+    laps_all = lap_t[np.isfinite(lap_t)]
+    wall_s = np.asarray(st.wall_time[:, 0])
+    n_laps = int(laps_all.size)
+    best = float(laps_all.min()) if n_laps else float("nan")
+    return {
+        "lap_time_s": round(best, 2) if n_laps else None,
+        "avg_speed_kmh": round(3.6 * float(track.length) / best, 1) if n_laps else None,
+        "completed_laps": n_laps,
+        "lap_times_s": [round(float(x), 2) for x in np.sort(laps_all)],
+        "wall_contact_s": round(float(wall_s.mean()), 2),
+        "wall_contact_per_lap_s": round(float(wall_s.sum()) / max(n_laps, 1), 2),
+        "eval_steps": steps,
+        "mean_speed_kmh": round(3.6 * float(np.asarray(speed).mean()), 1),
+    }
+
+
+def overtaking(policy_apply, pparams, params, env: Env, steps: int = 1500, key=None) -> dict:
+    """The paper's four metrics for settings A/B: ego travel time and distance until it leads every
+    opponent (None if it never does), total car-contact and wall-contact time."""
+    key = jax.random.key(777) if key is None else key
+    st, (_, rho_w, rho_c, _, s, progress) = _runner(env, policy_apply, steps)(key, pparams, params)
+    s = np.asarray(s)  # (T, G, C)
+    prog = np.asarray(progress)
+    # Ego ahead of opponent j when the ego's progress exceeds the opponent's start gap plus its
+    # own progress (cumulative, so laps count).
+    gaps = np.asarray(params.scenario.gaps)[None, None, :]
+    ahead = prog[:, :, :1] > prog[:, :, 1:] + gaps[..., : prog.shape[2] - 1]
+    act = np.asarray(st.active[:, 1:])
+    all_passed = np.all(ahead | ~act[None], axis=-1)  # (T, G)
+    out = []
+    for g in range(all_passed.shape[1]):
+        idx = np.argmax(all_passed[:, g]) if all_passed[:, g].any() else None
+        out.append({
+            "travel_time_s": None if idx is None else round((idx + 1) * 0.1, 1),
+            "travel_distance_m": None if idx is None else round(float(prog[idx, g, 0]), 1),
+            "car_contact_s": round(float(np.asarray(st.car_time)[g, 0]), 2),
+            "wall_contact_s": round(float(np.asarray(st.wall_time)[g, 0]), 2),
+            "overtaken": int(np.sum(ahead[-1, g] & act[g])),
+        })
+    return {"runs": out}

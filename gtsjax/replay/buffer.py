@@ -1,0 +1,159 @@
+"""Device-resident FIFO ring buffer of transitions, as pure functions over a pytree.
+
+Layout (C = capacity, B = rows per `add`):
+  obs:        (C, obs_dim)  `obs_dtype` (float32 by default)
+  action:     (C, act_dim)  float32, in policy units ([-1, 1] per component)
+  reward:     (C,)          float32
+  next_obs:   (C, obs_dim)  `obs_dtype`
+  terminated: (C,)          bool  - the MDP ended; do not bootstrap
+  truncated:  (C,)          bool  - the episode was cut (time limit); still bootstrap from next_obs
+  insert_pos: ()            int32 - next row to write
+  size:       ()            int32 - rows written so far, saturates at C
+
+Memory at C = 1e6, obs_dim = 96, act_dim = 2 with float32 observations:
+  2 * 1e6 * 96 * 4 (obs, next_obs) + 1e6 * 2 * 4 (action) + 1e6 * 4 (reward) + 2 * 1e6 (flags)
+  = 782,000,008 bytes, under the 0.8e9-byte budget. `next_obs` is stored explicitly (not derived
+  from the next row) because rows from many parallel cars and auto-resets interleave; storing
+  observations in bfloat16 (`obs_dtype=jnp.bfloat16`) halves them to 398 MB when more room is needed.
+
+`add` writes B rows at (insert_pos + arange(B)) % C with one scatter per field: O(B) work. Wrap it in a
+`jax.jit(..., donate_argnums=0)` (see `add_jit`) so XLA updates the buffer in place instead of copying.
+The random key is an argument of `sample`, never part of the state.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Transition:
+    """A batch of transitions. Leading axis B on every field (no axis for a single transition).
+
+    obs (B, obs_dim), action (B, act_dim), reward (B,), next_obs (B, obs_dim),
+    terminated (B,) bool, truncated (B,) bool.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+@struct.dataclass
+class ReplayState:
+    """Ring-buffer storage plus write index and fill level (see the module docstring for shapes)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    insert_pos: jax.Array
+    size: jax.Array
+
+    @property
+    def capacity(self) -> int:
+        return self.reward.shape[0]
+
+
+def init(capacity: int, obs_dim: int, act_dim: int, obs_dtype=jnp.float32) -> ReplayState:
+    """An empty buffer of `capacity` rows (all zeros, insert_pos = size = 0)."""
+    if capacity <= 0 or obs_dim <= 0 or act_dim <= 0:
+        raise ValueError(f"replay.init: capacity, obs_dim, act_dim must be > 0, got {capacity}, {obs_dim}, {act_dim}")
+    if capacity >= 2**31 - 2**20:
+        raise ValueError(f"replay.init: capacity {capacity} does not fit int32 indices")
+    return ReplayState(
+        obs=jnp.zeros((capacity, obs_dim), obs_dtype),
+        action=jnp.zeros((capacity, act_dim), jnp.float32),
+        reward=jnp.zeros((capacity,), jnp.float32),
+        next_obs=jnp.zeros((capacity, obs_dim), obs_dtype),
+        terminated=jnp.zeros((capacity,), jnp.bool_),
+        truncated=jnp.zeros((capacity,), jnp.bool_),
+        insert_pos=jnp.zeros((), jnp.int32),
+        size=jnp.zeros((), jnp.int32),
+    )
+
+
+def _check_batch(state: ReplayState, batch: Transition) -> int:
+    b = batch.reward.shape[0] if batch.reward.ndim == 1 else None
+    if b is None:
+        raise ValueError(f"replay.add: batch.reward must have shape (B,), got {batch.reward.shape}")
+    want = {
+        "obs": (b,) + state.obs.shape[1:],
+        "action": (b,) + state.action.shape[1:],
+        "reward": (b,),
+        "next_obs": (b,) + state.next_obs.shape[1:],
+        "terminated": (b,),
+        "truncated": (b,),
+    }
+    for name, shape in want.items():
+        got = getattr(batch, name).shape
+        if tuple(got) != shape:
+            raise ValueError(f"replay.add: batch.{name} has shape {tuple(got)}, expected {shape}")
+    if b > state.capacity:
+        raise ValueError(f"replay.add: batch of {b} rows exceeds capacity {state.capacity}")
+    return b
+
+
+def add(state: ReplayState, batch: Transition) -> ReplayState:
+    """Write the B rows of `batch` at (insert_pos + arange(B)) % C, overwriting the oldest rows."""
+    b = _check_batch(state, batch)
+    c = state.capacity
+    idx = (state.insert_pos + jnp.arange(b, dtype=jnp.int32)) % c
+
+    def put(buf, x):
+        return buf.at[idx].set(x.astype(buf.dtype), unique_indices=True, mode="promise_in_bounds")
+
+    return state.replace(
+        obs=put(state.obs, batch.obs),
+        action=put(state.action, batch.action),
+        reward=put(state.reward, batch.reward),
+        next_obs=put(state.next_obs, batch.next_obs),
+        terminated=put(state.terminated, batch.terminated),
+        truncated=put(state.truncated, batch.truncated),
+        insert_pos=((state.insert_pos + b) % c).astype(jnp.int32),
+        size=jnp.minimum(state.size + b, c).astype(jnp.int32),
+    )
+
+
+#: `add` jitted with the buffer donated: updates in place, O(B). Do not reuse the argument afterwards.
+add_jit = jax.jit(add, donate_argnums=0)
+
+
+def sample(key: jax.Array, state: ReplayState, batch_size: int) -> Transition:
+    """`batch_size` rows drawn uniformly with replacement from the `size` written rows.
+
+    Observations come back as float32. With an empty buffer every index is 0 (a zero row): check
+    `can_sample` first.
+    """
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1), dtype=jnp.int32)
+    take = lambda buf: jnp.take(buf, idx, axis=0, mode="clip")
+    return Transition(
+        obs=take(state.obs).astype(jnp.float32),
+        action=take(state.action),
+        reward=take(state.reward),
+        next_obs=take(state.next_obs).astype(jnp.float32),
+        terminated=take(state.terminated),
+        truncated=take(state.truncated),
+    )
+
+
+def is_full(state: ReplayState) -> jax.Array:
+    """True once every row has been written at least once."""
+    return state.size >= state.capacity
+
+
+def can_sample(state: ReplayState, min_size: int) -> jax.Array:
+    """True once at least `min_size` rows (e.g. the paper's 4e4 start steps) are stored."""
+    return state.size >= min_size
+
+
+def nbytes(state: ReplayState) -> int:
+    """Total bytes of the buffer's arrays."""
+    return int(sum(x.nbytes for x in jax.tree.leaves(state)))

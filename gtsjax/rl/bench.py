@@ -1,0 +1,176 @@
+"""Benchmarks of the learner (numbers, not assertions): SAC updates/s and replay insert time.
+
+    python -m gtsjax.rl.bench            # prints a table; brax's SAC side by side if importable
+
+`bench_sac` times one full SAC update (critic + actor + temperature + Polyak, as one jitted call
+with the state donated) on obs_dim=96, act_dim=2, 2 x 256 networks, warm-up and compile excluded,
+the median of several timed repeats. brax's own SAC update (its losses, `gradient_update_fn` and the
+`sgd_step` of brax/training/agents/sac/train.py, sequential alpha -> critic -> actor) runs in the same
+process on the same sizes when brax is importable.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from gtsjax import replay
+from gtsjax.rl import sac
+
+OBS_DIM, ACT_DIM, HIDDEN = 96, 2, (256, 256)
+
+
+def _random_batch(key: jax.Array, b: int) -> replay.Transition:
+    k = jax.random.split(key, 4)
+    return replay.Transition(
+        obs=jax.random.normal(k[0], (b, OBS_DIM)),
+        action=jax.random.uniform(k[1], (b, ACT_DIM), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (b,)),
+        next_obs=jax.random.normal(k[3], (b, OBS_DIM)),
+        terminated=jnp.zeros((b,), jnp.bool_),
+        truncated=jnp.zeros((b,), jnp.bool_),
+    )
+
+
+def _time_loop(step: Callable, carry, seconds: float, repeats: int) -> float:
+    """Median calls/s of `carry = step(carry)` over `repeats` timed windows of about `seconds`/repeats."""
+    carry = step(carry)  # warm-up (compile)
+    jax.block_until_ready(carry)
+    t0 = time.perf_counter()
+    carry = step(carry)
+    jax.block_until_ready(carry)
+    one = max(time.perf_counter() - t0, 1e-6)
+    n = max(1, int(seconds / repeats / one))
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            carry = step(carry)
+        jax.block_until_ready(carry)
+        rates.append(n / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def _ours(batch_size: int, seconds: float, repeats: int) -> float:
+    cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size)
+    state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
+    batch = _random_batch(jax.random.key(1), batch_size)
+    update = jax.jit(lambda k, s: sac.sac_update(k, s, batch, cfg)[0], donate_argnums=1)
+
+    def step(carry):
+        key, s = carry
+        key, k = jax.random.split(key)
+        return key, update(k, s)
+
+    return _time_loop(step, (jax.random.key(2), state), seconds, repeats)
+
+
+def _brax_sgd_step(batch_size: int):
+    """brax's SAC sgd_step on our sizes, or ImportError when brax is missing."""
+    if not hasattr(jax, "device_put_replicated"):  # removed from jax 0.10; brax 0.14 still calls it
+        def device_put_replicated(x, devices):
+            return jax.tree.map(lambda a: jax.device_put(jnp.stack([a] * len(devices)), devices[0]), x)
+        jax.device_put_replicated = device_put_replicated
+    import optax
+    from brax.training import gradients
+    from brax.training import types as btypes
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.sac import losses as sac_losses
+    from brax.training.agents.sac import networks as sac_networks
+
+    net = sac_networks.make_sac_networks(OBS_DIM, ACT_DIM, hidden_layer_sizes=HIDDEN)
+    alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
+        sac_network=net, reward_scaling=1.0, discounting=0.99, action_size=ACT_DIM)
+    opt = optax.adam(1e-3)
+    alpha_update = gradients.gradient_update_fn(alpha_loss, opt, pmap_axis_name=None)
+    critic_update = gradients.gradient_update_fn(critic_loss, opt, pmap_axis_name=None)
+    actor_update = gradients.gradient_update_fn(actor_loss, opt, pmap_axis_name=None)
+    tau = 0.005
+
+    kp, kq = jax.random.split(jax.random.PRNGKey(0))
+    policy_params = net.policy_network.init(kp)
+    q_params = net.q_network.init(kq)
+    log_alpha = jnp.asarray(0.0, jnp.float32)
+    norm = running_statistics.init_state(specs.Array((OBS_DIM,), jnp.float32))
+    state = dict(pp=policy_params, pos=opt.init(policy_params), qp=q_params, qos=opt.init(q_params),
+                 tq=jax.tree.map(jnp.copy, q_params), la=log_alpha, laos=opt.init(log_alpha))
+
+    b = _random_batch(jax.random.key(1), batch_size)
+    tr = btypes.Transition(observation=b.obs, action=b.action, reward=b.reward,
+                           discount=jnp.ones((batch_size,)), next_observation=b.next_obs,
+                           extras={"state_extras": {"truncation": jnp.zeros((batch_size,))}, "policy_extras": {}})
+
+    def sgd_step(key, s):  # as in brax/training/agents/sac/train.py
+        key_alpha, key_critic, key_actor = jax.random.split(key, 3)
+        _, la, laos = alpha_update(s["la"], s["pp"], norm, tr, key_alpha, optimizer_state=s["laos"])
+        alpha = jnp.exp(s["la"])
+        _, qp, qos = critic_update(s["qp"], s["pp"], norm, s["tq"], alpha, tr, key_critic, optimizer_state=s["qos"])
+        _, pp, pos = actor_update(s["pp"], norm, s["qp"], alpha, tr, key_actor, optimizer_state=s["pos"])
+        tq = jax.tree.map(lambda x, y: x * (1 - tau) + y * tau, s["tq"], qp)
+        return dict(pp=pp, pos=pos, qp=qp, qos=qos, tq=tq, la=la, laos=laos)
+
+    return jax.jit(sgd_step, donate_argnums=1), state
+
+
+def _brax(batch_size: int, seconds: float, repeats: int) -> float:
+    update, state = _brax_sgd_step(batch_size)
+
+    def step(carry):
+        key, s = carry
+        key, k = jax.random.split(key)
+        return key, update(k, s)
+
+    return _time_loop(step, (jax.random.PRNGKey(2), state), seconds, repeats)
+
+
+def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 5) -> list[dict]:
+    """[{impl, batch, updates_per_s}] for our SAC and, when importable, brax's, on the same sizes."""
+    out = []
+    for b in batches:
+        out.append({"impl": "gtsjax", "batch": b, "updates_per_s": _ours(b, seconds, repeats)})
+        try:
+            rate = _brax(b, seconds, repeats)
+        except ImportError:
+            continue
+        out.append({"impl": "brax", "batch": b, "updates_per_s": rate})
+    return out
+
+
+def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int = OBS_DIM,
+                        act_dim: int = ACT_DIM, n: int = 2000, repeats: int = 5) -> float:
+    """Median ms per `add` of `rows` rows into a full `capacity` buffer (jitted, buffer donated)."""
+    state = replay.init(capacity, obs_dim, act_dim)
+    state = state.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))  # full, wrapping
+    b = _random_batch(jax.random.key(0), rows)
+    if obs_dim != OBS_DIM or act_dim != ACT_DIM:
+        b = replay.Transition(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
+                              jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
+    for _ in range(10):
+        state = replay.add_jit(state, b)
+    jax.block_until_ready(state)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            state = replay.add_jit(state, b)
+        jax.block_until_ready(state)
+        times.append((time.perf_counter() - t0) / n * 1e3)
+    return statistics.median(times)
+
+
+def main() -> None:
+    print(f"devices: {jax.devices()}")
+    s = jax.eval_shape(lambda: replay.init(1_000_000, OBS_DIM, ACT_DIM))
+    nbytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(s))
+    print(f"replay buffer 1e6 x {OBS_DIM}: {nbytes:,} bytes")
+    print(f"replay insert 80 rows into full 1e6 buffer: {bench_replay_insert():.4f} ms")
+    for r in bench_sac():
+        print(f"{r['impl']:>7}  batch {r['batch']:>5}  {r['updates_per_s']:8.1f} updates/s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""`gtsjax train` and `gtsjax eval`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+
+def register(sub):
+    t = sub.add_parser("train", help="train SAC/TD3 (presets: cpu, paper, smoke)")
+    t.add_argument("--preset", choices=["cpu", "paper", "smoke"], default="cpu")
+    t.add_argument("--algo", choices=["sac", "td3"], default=None, help="override the preset's algorithm")
+    t.add_argument("--track", default="expressway")
+    t.add_argument("--track-file", default=None)
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.safetensors")
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
+    t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
+    t.add_argument("--curriculum", choices=["none", "agent1", "agent2", "agent3", "standard"],
+                   default="none", help="paper curriculum (stage lengths split total-steps 1:1:1)")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(fn=cmd_train)
+
+    e = sub.add_parser("eval", help="evaluate a trained policy: best flying lap")
+    e.add_argument("dir", help="run directory (or a policy.safetensors file)")
+    e.add_argument("--track", default=None, help="defaults to the track it was trained on")
+    e.add_argument("--track-file", default=None)
+    e.add_argument("--cars", type=int, default=4)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(fn=cmd_eval)
+
+
+def _cfg(args):
+    from gtsjax.rl.train import PRESETS
+
+    cfg = PRESETS[args.preset]
+    over = {}
+    if args.algo:
+        over["algo"] = args.algo
+    if args.seed is not None:
+        over["seed"] = args.seed
+    if args.total_steps is not None:
+        over["total_steps"] = args.total_steps
+    if args.curriculum != "none":
+        over["n_opponents"] = max(cfg.n_opponents, 1)
+    return dataclasses.replace(cfg, **over)
+
+
+def cmd_train(args):
+    from gtsjax.curriculum import paper_curriculum, standard_sac
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    cfg = _cfg(args)
+    track = get_track(args.track_file or args.track)
+    stages = None
+    third = cfg.total_steps // 3
+    if args.curriculum == "standard":
+        stages = standard_sac(cfg.total_steps)
+    elif args.curriculum in ("agent1",):
+        stages = paper_curriculum(cfg.total_steps // 2, cfg.total_steps - cfg.total_steps // 2, agent=1)
+    elif args.curriculum in ("agent2", "agent3"):
+        stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
+    summary = train(cfg, track, args.out, stages=stages, resume=args.resume,
+                    progress=not args.no_progress,
+                    time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
+    print(json.dumps(summary))
+
+
+def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
+    from gtsjax.evaluation import time_trial
+    from gtsjax.rl.policy import load_policy
+    from gtsjax.track import get_track
+
+    apply, pparams, meta = load_policy(run_dir)
+    track = get_track(track or meta.get("track", "expressway"))
+    res = time_trial(track, apply, pparams, n_cars=cars, laps=2.2)
+    res["track"] = track.name
+    res["transitions"] = meta.get("transitions")
+    res["trained_s"] = round(float(meta.get("elapsed_s", 0.0)), 1)
+    try:
+        from gtsjax.opponents import reference_laps
+
+        ref = reference_laps(track)
+        res["ai_lap_time_s"] = ref.get("ai_lap_time_s")
+        res["qss_lap_time_s"] = ref.get("qss_lap_time_s")
+    except ImportError:
+        pass
+    return res
+
+
+def cmd_eval(args):
+    res = evaluate_dir(args.dir, args.track_file or args.track, args.cars)
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))

@@ -1,0 +1,206 @@
+"""Host side of training: chunks, progress, metrics (CSV + TensorBoard), evaluation, checkpoints.
+
+Run directory layout:
+  config.json          the TrainConfig, track and stage list
+  metrics.csv          one row per chunk
+  tb/                  TensorBoard event files
+  checkpoint.safetensors  the whole TrainState (atomic write; resume is bit-exact)
+  policy.safetensors   the deterministic policy + normaliser (what `gtsjax eval` loads)
+  eval.json            the last evaluation
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtsjax.curriculum import Stage, stage_params
+from gtsjax.evaluation import time_trial
+from gtsjax.rl import checkpoint
+from gtsjax.rl.policy import make_policy_apply, save_policy
+from gtsjax.rl.train import TrainConfig, Trainer, TrainState, make_env
+
+CKPT = "checkpoint.safetensors"
+
+
+def _jsonable(x):
+    if dataclasses.is_dataclass(x):
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(x).items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    return x
+
+
+def _stage_at(stages, transitions):
+    acc = 0
+    for i, st in enumerate(stages):
+        acc += st.transitions
+        if transitions < acc:
+            return i
+    return len(stages) - 1
+
+
+def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
+          max_chunks: int | None = None, log=print, time_limit_s: float | None = None) -> dict:
+    """Train per `stages` (default: one racing stage of cfg.total_steps) and return a summary.
+
+    `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
+    wall-clock training time. Everything is saved so that `resume=True` continues bit-exactly.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = list(stages) if stages else [Stage("stage1", cfg.total_steps, "stage1")]
+    total = sum(s.transitions for s in stages)
+    env = make_env(cfg, track)
+    trainer = Trainer(cfg, env)
+    ckpt_path = out / CKPT
+    meta = {"config": _jsonable(cfg), "track": track.name, "stages": _jsonable(stages),
+            "algo": cfg.algo, "hidden": list(cfg.hidden),
+            "action_scale": list(cfg.learner_config().action_scale)}
+    from gtsjax.opponents import default_driver_params
+
+    driver_params = default_driver_params(track)
+
+    def params_for(i):
+        return stage_params(env, track, stages[i], driver_params)
+
+    if resume and ckpt_path.exists():
+        template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
+        template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
+        ts = checkpoint.restore(ckpt_path, template)
+        prev = checkpoint.read_metadata(ckpt_path)
+        if prev.get("config") != meta["config"]:
+            raise checkpoint.CheckpointError(f"{ckpt_path}: saved with a different config; "
+                                             "use a new --out directory or the same options")
+        log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
+        elapsed0 = float(prev.get("elapsed_s", 0.0))
+    else:
+        ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
+        elapsed0 = 0.0
+    (out / "config.json").write_text(json.dumps(meta, indent=2))
+
+    from tensorboardX import SummaryWriter
+
+    tb = SummaryWriter(str(out / "tb"))
+    csv_path = out / "metrics.csv"
+    new_csv = not csv_path.exists() or not resume
+    fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
+              "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss",
+              "eval_lap_s", "eval_wall_s"]
+    csv_f = open(csv_path, "w" if new_csv else "a", newline="")
+    writer = csv.DictWriter(csv_f, fieldnames=fields)
+    if new_csv:
+        writer.writeheader()
+
+    policy_apply = make_policy_apply(cfg.algo, cfg.learner_config().action_scale)
+    per_chunk = cfg.chunk_steps * cfg.n_groups
+    n_chunks_total = math.ceil(total / per_chunk)
+    stage_i = _stage_at(stages, int(ts.transitions))
+    params = params_for(stage_i)
+    summary = {"first_lap_s": None, "best_eval_lap_s": None, "time_to_first_lap_s": None}
+    last_eval = {}
+    elapsed = elapsed0
+    t_start = time.perf_counter()
+    prog = _Progress(n_chunks_total, int(ts.chunk), enabled=progress)
+    chunks_run = 0
+    try:
+        while int(ts.transitions) < total:
+            i = _stage_at(stages, int(ts.transitions))
+            if i != stage_i:
+                # Curriculum switch: traced params only (no recompile); keep the buffer,
+                # re-initialise the exploration term.
+                stage_i, params = i, params_for(i)
+                ts = ts.replace(learner=trainer.reset_exploration(ts.learner, ts.key))
+                log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
+            t0 = time.perf_counter()
+            ts, m = trainer.run_chunk(ts, params)
+            m = {k: float(v) for k, v in m.items()}
+            dt = time.perf_counter() - t0
+            elapsed = elapsed0 + time.perf_counter() - t_start
+            chunks_run += 1
+            row = {"chunk": int(ts.chunk), "stage": stages[stage_i].name,
+                   "transitions": int(ts.transitions), "elapsed_s": round(elapsed, 1),
+                   "env_steps_per_s": round(per_chunk / dt, 1),
+                   "updates_per_s": round(cfg.chunk_steps * cfg.updates_per_step / dt, 1), **m}
+            if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
+                last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2)
+                row["eval_lap_s"] = last_eval["lap_time_s"]
+                row["eval_wall_s"] = last_eval["wall_contact_per_lap_s"]
+                if last_eval["lap_time_s"] is not None:
+                    if summary["time_to_first_lap_s"] is None:
+                        summary["time_to_first_lap_s"] = round(elapsed, 1)
+                        summary["first_lap_s"] = last_eval["lap_time_s"]
+                    b = summary["best_eval_lap_s"]
+                    summary["best_eval_lap_s"] = last_eval["lap_time_s"] if b is None else min(b, last_eval["lap_time_s"])
+                (out / "eval.json").write_text(json.dumps(last_eval, indent=2))
+            writer.writerow({k: row.get(k) for k in fields})
+            csv_f.flush()
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and v is not None and np.isfinite(v):
+                    tb.add_scalar(k, v, int(ts.transitions))
+            prog.update(row)
+            save_every = max(1, cfg.eval_every_chunks or 4)
+            done = int(ts.transitions) >= total
+            stop = (max_chunks is not None and chunks_run >= max_chunks) or (
+                time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
+            if done or stop or int(ts.chunk) % save_every == 0:
+                _save(out, ts, meta, elapsed)
+            if stop:
+                break
+    finally:
+        prog.close()
+        csv_f.close()
+        tb.close()
+    summary.update({"transitions": int(ts.transitions), "chunks": int(ts.chunk),
+                    "elapsed_s": round(elapsed, 1), "last_eval": last_eval})
+    return summary
+
+
+def _pparams(ts: TrainState):
+    return {"actor": ts.learner.actor_params, "norm": ts.norm}
+
+
+def _save(out: Path, ts: TrainState, meta: dict, elapsed: float):
+    m = dict(meta, elapsed_s=elapsed, transitions=int(ts.transitions))
+    checkpoint.save(out / CKPT, ts, metadata=m)
+    save_policy(out, ts.learner.actor_params, ts.norm, m)
+
+
+class _Progress:
+    """rich progress bar: env steps/s, updates/s, ETA, current lap time."""
+
+    def __init__(self, total: int, done: int, enabled: bool = True):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.p = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+                          TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                          TextColumn("{task.fields[info]}"))
+        self.p.start()
+        self.task = self.p.add_task("train", total=total, completed=done, info="")
+
+    def update(self, row):
+        if not self.enabled:
+            return
+        lap = row.get("eval_lap_s") or row.get("best_lap_s")
+        lap_s = f"{lap:.1f}s" if isinstance(lap, float) and np.isfinite(lap) else "-"
+        info = (f"{row['env_steps_per_s']:.0f} env/s {row['updates_per_s']:.0f} upd/s "
+                f"{row['speed_kmh']:.0f} km/h lap {lap_s}")
+        self.p.update(self.task, advance=1, info=info)
+
+    def close(self):
+        if self.enabled:
+            self.p.stop()

@@ -1,0 +1,249 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018, automatic temperature) as pure functions over a pytree.
+
+Defaults follow Table III of Song et al. (ICRA 2021): 2 x [256, ReLU] MLPs, mini-batch 4096,
+learning rate 1e-3, gamma 0.99; replay 1e6 and 4e4 start steps live with the trainer.
+
+One `sac_update` is one jitted function that computes the critic, actor and temperature losses and
+gradients from the same pre-update parameters in one pass (a simultaneous update; brax and CleanRL
+run them one after another) and then applies Adam and the Polyak target update. Actions are in policy
+units [-1, 1]; `gtsjax.rl.networks.to_env_action(a, config.action_scale)` maps them to env units.
+
+Bootstrapping: target = r + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha * log pi(a'|s')),
+a' ~ pi(.|s'). Truncated transitions still bootstrap (truncation only ends the episode).
+
+Non-finite guard: if any loss or any new parameter / optimiser value is not finite, the whole state
+is kept as it was, except `n_skipped_updates` + 1 (`step` is not advanced).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from gtsjax.replay.buffer import Transition
+from gtsjax.rl import networks as nets
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """SAC hyper-parameters (hashable: pass as a static argument)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics (paper: 2 x 256 ReLU)."""
+    lr: float = 1e-3
+    """Adam learning rate of actor and critics (paper: 0.001)."""
+    alpha_lr: float | None = None
+    """Adam learning rate of log_alpha; None means `lr`."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    tau: float = 0.005
+    """Polyak rate of the target critics: target <- (1 - tau) target + tau online."""
+    batch_size: int = 4096
+    """Mini-batch size (paper: 4096); used by the trainer when sampling, not inside the update."""
+    target_entropy: float | None = None
+    """Entropy target of the temperature loss; None means -act_dim."""
+    init_alpha: float = 1.0
+    """Initial entropy temperature (also what `reset_exploration` returns to)."""
+    learn_alpha: bool = True
+    """Tune alpha automatically; False keeps it at init_alpha."""
+    n_critics: int = 2
+    """Critic ensemble size; the target takes the minimum over the ensemble."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this inside the critic target."""
+    action_scale: tuple[float, ...] = nets.GTS_ACTION_SCALE
+    """Policy units -> env units per action component ([steer rad, throttle/brake])."""
+
+
+@struct.dataclass
+class SACState:
+    """Everything a SAC learner needs to continue bit-identically (with the replay buffer and key)."""
+
+    actor_params: Any
+    critic_params: Any
+    target_critic_params: Any
+    actor_opt_state: Any
+    critic_opt_state: Any
+    log_alpha: jax.Array  # () float32
+    alpha_opt_state: Any
+    step: jax.Array  # () int32, applied updates
+    n_skipped_updates: jax.Array  # () int32, updates rejected as non-finite
+
+
+def _optimizers(config: SACConfig):
+    alpha_lr = config.lr if config.alpha_lr is None else config.alpha_lr
+    return optax.adam(config.lr), optax.adam(config.lr), optax.adam(alpha_lr)
+
+
+def _target_entropy(config: SACConfig, act_dim: int) -> float:
+    return float(-act_dim) if config.target_entropy is None else float(config.target_entropy)
+
+
+def sac_init(key: jax.Array, config: SACConfig, obs_dim: int, act_dim: int) -> SACState:
+    """Fresh parameters, target critics equal to the critics, Adam states, log_alpha = log(init_alpha)."""
+    if len(config.action_scale) != act_dim:
+        raise ValueError(f"sac_init: config.action_scale has {len(config.action_scale)} entries, act_dim is {act_dim}")
+    return _sac_init(key, config, obs_dim, act_dim)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _sac_init(key: jax.Array, config: SACConfig, obs_dim: int, act_dim: int) -> SACState:
+    ka, kc = jax.random.split(key)
+    actor = nets.actor_init(ka, obs_dim, act_dim, config.hidden)
+    critic = nets.critic_init(kc, obs_dim, act_dim, config.hidden, config.n_critics)
+    opt_a, opt_c, opt_al = _optimizers(config)
+    log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
+    return SACState(
+        actor_params=actor,
+        critic_params=critic,
+        target_critic_params=jax.tree.map(jnp.copy, critic),
+        actor_opt_state=opt_a.init(actor),
+        critic_opt_state=opt_c.init(critic),
+        log_alpha=log_alpha,
+        alpha_opt_state=opt_al.init(log_alpha),
+        step=jnp.zeros((), jnp.int32),
+        n_skipped_updates=jnp.zeros((), jnp.int32),
+    )
+
+
+def _check_batch(state: SACState, batch: Transition) -> None:
+    obs_dim = state.actor_params["torso"]["layers"][0]["w"].shape[0]
+    act_dim = state.actor_params["mean"]["w"].shape[1]
+    if batch.obs.ndim != 2 or batch.obs.shape[1] != obs_dim:
+        raise ValueError(f"sac_update: batch.obs must be (B, {obs_dim}), got {batch.obs.shape}")
+    b = batch.obs.shape[0]
+    for name, shape in [("action", (b, act_dim)), ("reward", (b,)), ("next_obs", (b, obs_dim)),
+                        ("terminated", (b,)), ("truncated", (b,))]:
+        if tuple(getattr(batch, name).shape) != shape:
+            raise ValueError(f"sac_update: batch.{name} must be {shape}, got {tuple(getattr(batch, name).shape)}")
+
+
+def critic_target(
+    key: jax.Array, actor_params, target_critic_params, alpha, batch: Transition, config: SACConfig
+) -> jax.Array:
+    """r * reward_scale + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha log pi(a'|s')), a' ~ pi(s')."""
+    next_a, next_logp = nets.actor_sample(key, actor_params, batch.next_obs)
+    q_next = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, next_a), axis=0)
+    mask = 1.0 - batch.terminated.astype(jnp.float32)
+    y = config.reward_scale * batch.reward + config.gamma * mask * (q_next - alpha * next_logp)
+    return jax.lax.stop_gradient(y)
+
+
+def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params, log_alpha,
+               batch: Transition, config: SACConfig):
+    """(critic_loss, actor_loss, alpha_loss, aux) at the given parameters.
+
+    critic_loss = sum_j mean_b 0.5 (Q_j(s,a) - y)^2
+    actor_loss  = mean_b (alpha log pi(a~|s) - min_j Q_j(s, a~)),  a~ ~ pi(s) reparameterised
+    alpha_loss  = mean_b -log_alpha (log pi(a~|s) + target_entropy)
+    """
+    k_next, k_pi = jax.random.split(key)
+    act_dim = batch.action.shape[-1]
+    alpha = jnp.exp(log_alpha)
+    sg_alpha = jax.lax.stop_gradient(alpha)
+    y = critic_target(k_next, actor_params, target_critic_params, sg_alpha, batch, config)
+    q = nets.critic_apply(critic_params, batch.obs, batch.action)
+    critic_loss = jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1))
+    a_pi, logp = nets.actor_sample(k_pi, actor_params, batch.obs)
+    q_pi = jnp.min(nets.critic_apply(jax.lax.stop_gradient(critic_params), batch.obs, a_pi), axis=0)
+    actor_loss = jnp.mean(sg_alpha * logp - q_pi)
+    alpha_loss = -log_alpha * jnp.mean(jax.lax.stop_gradient(logp) + _target_entropy(config, act_dim))
+    aux = {"q_mean": jnp.mean(q), "target_mean": jnp.mean(y), "entropy": -jnp.mean(logp), "alpha": alpha}
+    return critic_loss, actor_loss, alpha_loss, aux
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+def select_tree(pred: jax.Array, on_true, on_false):
+    """`on_true` if pred else `on_false` (trees of one structure). A lax.cond of two already computed
+    trees: same cost as a leafwise jnp.where at run time, and compiles about 2x faster on CPU."""
+    return jax.lax.cond(pred, lambda: on_true, lambda: on_false)
+
+
+def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
+    _check_batch(state, batch)
+    opt_a, opt_c, opt_al = _optimizers(config)
+
+    def total_loss(params):
+        actor_p, critic_p, log_alpha = params
+        lc, la, lal, aux = sac_losses(key, actor_p, critic_p, state.target_critic_params, log_alpha, batch, config)
+        # The three losses touch disjoint parameters (stop_gradients inside), so one backward pass
+        # over their sum gives each loss's own gradient.
+        return lc + la + lal, (lc, la, lal, aux)
+
+    params = (state.actor_params, state.critic_params, state.log_alpha)
+    (_, (lc, la, lal, aux)), (g_actor, g_critic, g_alpha) = jax.value_and_grad(total_loss, has_aux=True)(params)
+
+    upd, actor_os = opt_a.update(g_actor, state.actor_opt_state, state.actor_params)
+    actor_p = optax.apply_updates(state.actor_params, upd)
+    upd, critic_os = opt_c.update(g_critic, state.critic_opt_state, state.critic_params)
+    critic_p = optax.apply_updates(state.critic_params, upd)
+    if config.learn_alpha:
+        upd, alpha_os = opt_al.update(g_alpha, state.alpha_opt_state, state.log_alpha)
+        log_alpha = optax.apply_updates(state.log_alpha, upd)
+    else:
+        alpha_os, log_alpha = state.alpha_opt_state, state.log_alpha
+    target_p = optax.incremental_update(critic_p, state.target_critic_params, config.tau)
+
+    new = state.replace(
+        actor_params=actor_p, critic_params=critic_p, target_critic_params=target_p,
+        actor_opt_state=actor_os, critic_opt_state=critic_os, log_alpha=log_alpha,
+        alpha_opt_state=alpha_os, step=state.step + 1,
+    )
+    losses = jnp.stack([lc, la, lal])
+    ok = jnp.all(jnp.isfinite(losses)) & _all_finite((actor_p, critic_p, log_alpha, actor_os, critic_os, alpha_os))
+    out = select_tree(ok, new, state)
+    out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
+    metrics = {"critic_loss": lc, "actor_loss": la, "alpha_loss": lal, "skipped": ~ok, **aux}
+    return out, metrics
+
+
+#: sac_update(key, state, batch, config) -> (state, metrics). Jitted with `config` static; inlines
+#: when called inside another jit / scan. Wrap with donate_argnums=1 at the top level for in-place.
+sac_update = jax.jit(_sac_update, static_argnames=("config",))
+sac_update_unjitted = _sac_update
+
+
+def _actor_params(state_or_params):
+    return state_or_params.actor_params if isinstance(state_or_params, SACState) else state_or_params
+
+
+@jax.jit
+def sac_act(key: jax.Array, state_or_actor_params, obs: jax.Array, deterministic) -> jax.Array:
+    """Action in policy units [-1, 1] for obs (..., obs_dim): tanh(mean) if deterministic, else a sample.
+
+    `deterministic` may be a Python bool or a traced bool (no recompile when it changes).
+    """
+    return nets.actor_act(key, _actor_params(state_or_actor_params), obs, deterministic)
+
+
+def reset_exploration(state: SACState, config: SACConfig, key: jax.Array | None = None) -> SACState:
+    """Between curriculum stages: log_alpha back to log(init_alpha) with a fresh Adam state.
+
+    With `key`, also re-initialise the policy's log_std head and zero its Adam moments (the paper's
+    "reinitialize the weights of the exploration term"). Critics, targets and the mean head are kept.
+    """
+    _, _, opt_al = _optimizers(config)
+    log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
+    state = state.replace(log_alpha=log_alpha, alpha_opt_state=opt_al.init(log_alpha))
+    if key is not None:
+        w = state.actor_params["log_std"]["w"]
+        head = nets.log_std_head_init(key, w.shape[0], w.shape[1])
+        actor = {**state.actor_params, "log_std": head}
+
+        def zero_head(path, x):
+            names = [getattr(p, "key", None) for p in path]
+            return jnp.zeros_like(x) if "log_std" in names else x
+
+        actor_os = jax.tree_util.tree_map_with_path(zero_head, state.actor_opt_state)
+        state = state.replace(actor_params=actor, actor_opt_state=actor_os)
+    return state

@@ -1,0 +1,143 @@
+"""TD3 (Fujimoto et al. 2018) on the same MLPs and replay buffer as SAC.
+
+Clipped double Q (min over the twin target critics), target policy smoothing
+a' = clip(mu'(s') + clip(N(0, policy_noise), -noise_clip, noise_clip), -1, 1), and a delayed actor
+and target update every `policy_delay` critic updates. Actions are in policy units [-1, 1].
+Same signatures as SAC: `td3_update(key, state, batch, config)`, `td3_act(key, state, obs, deterministic)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from gtsjax.replay.buffer import Transition
+from gtsjax.rl import networks as nets
+from gtsjax.rl.sac import _all_finite, select_tree
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3Config:
+    """TD3 hyper-parameters (hashable: pass as a static argument)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics."""
+    lr: float = 1e-3
+    """Adam learning rate of actor and critics."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target networks (applied on delayed steps)."""
+    batch_size: int = 4096
+    """Mini-batch size; used by the trainer when sampling."""
+    policy_noise: float = 0.2
+    """Std of the target policy smoothing noise (policy units)."""
+    noise_clip: float = 0.5
+    """The smoothing noise is clipped to [-noise_clip, noise_clip]."""
+    policy_delay: int = 2
+    """Actor and target networks are updated every `policy_delay` critic updates."""
+    exploration_noise: float = 0.1
+    """Std of the Gaussian noise `td3_act` adds when not deterministic."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this inside the critic target."""
+    action_scale: tuple[float, ...] = nets.GTS_ACTION_SCALE
+    """Policy units -> env units per action component."""
+
+
+@struct.dataclass
+class TD3State:
+    actor_params: Any
+    target_actor_params: Any
+    critic_params: Any
+    target_critic_params: Any
+    actor_opt_state: Any
+    critic_opt_state: Any
+    step: jax.Array  # () int32, applied critic updates
+    n_skipped_updates: jax.Array  # () int32
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def td3_init(key: jax.Array, config: TD3Config, obs_dim: int, act_dim: int) -> TD3State:
+    ka, kc = jax.random.split(key)
+    actor = nets.det_actor_init(ka, obs_dim, act_dim, config.hidden)
+    critic = nets.critic_init(kc, obs_dim, act_dim, config.hidden, 2)
+    opt = optax.adam(config.lr)
+    return TD3State(
+        actor_params=actor, target_actor_params=jax.tree.map(jnp.copy, actor),
+        critic_params=critic, target_critic_params=jax.tree.map(jnp.copy, critic),
+        actor_opt_state=opt.init(actor), critic_opt_state=opt.init(critic),
+        step=jnp.zeros((), jnp.int32), n_skipped_updates=jnp.zeros((), jnp.int32),
+    )
+
+
+def target_action(key: jax.Array, target_actor_params, next_obs: jax.Array, config: TD3Config) -> jax.Array:
+    """Smoothed target action clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, policy_noise^2)."""
+    mu = nets.det_actor_apply(target_actor_params, next_obs)
+    eps = config.policy_noise * jax.random.normal(key, mu.shape, mu.dtype)
+    return jnp.clip(mu + jnp.clip(eps, -config.noise_clip, config.noise_clip), -1.0, 1.0)
+
+
+def critic_target(key, target_actor_params, target_critic_params, batch: Transition, config: TD3Config):
+    """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~)."""
+    a = target_action(key, target_actor_params, batch.next_obs, config)
+    q = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, a), axis=0)
+    mask = 1.0 - batch.terminated.astype(jnp.float32)
+    return jax.lax.stop_gradient(config.reward_scale * batch.reward + config.gamma * mask * q)
+
+
+def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3Config):
+    opt = optax.adam(config.lr)
+    y = critic_target(key, state.target_actor_params, state.target_critic_params, batch, config)
+
+    def critic_loss(cp):
+        q = nets.critic_apply(cp, batch.obs, batch.action)
+        return jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1)), jnp.mean(q)
+
+    (lc, q_mean), g = jax.value_and_grad(critic_loss, has_aux=True)(state.critic_params)
+    upd, critic_os = opt.update(g, state.critic_opt_state, state.critic_params)
+    critic_p = optax.apply_updates(state.critic_params, upd)
+
+    def actor_step(_):
+        def actor_loss(ap):
+            a = nets.det_actor_apply(ap, batch.obs)
+            return -jnp.mean(nets.critic_apply(critic_p, batch.obs, a)[0])  # Q1 only, as in TD3
+
+        la, ga = jax.value_and_grad(actor_loss)(state.actor_params)
+        u, aos = opt.update(ga, state.actor_opt_state, state.actor_params)
+        ap = optax.apply_updates(state.actor_params, u)
+        tap = optax.incremental_update(ap, state.target_actor_params, config.tau)
+        tcp = optax.incremental_update(critic_p, state.target_critic_params, config.tau)
+        return ap, aos, tap, tcp, la
+
+    def no_actor_step(_):
+        return (state.actor_params, state.actor_opt_state, state.target_actor_params,
+                state.target_critic_params, jnp.float32(jnp.nan))
+
+    delayed = (state.step + 1) % config.policy_delay == 0
+    ap, aos, tap, tcp, la = jax.lax.cond(delayed, actor_step, no_actor_step, None)
+    new = state.replace(actor_params=ap, target_actor_params=tap, critic_params=critic_p,
+                        target_critic_params=tcp, actor_opt_state=aos, critic_opt_state=critic_os,
+                        step=state.step + 1)
+    ok = jnp.isfinite(lc) & (jnp.isfinite(la) | ~delayed) & _all_finite((ap, critic_p, aos, critic_os))
+    out = select_tree(ok, new, state).replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
+    return out, {"critic_loss": lc, "actor_loss": la, "q_mean": q_mean, "skipped": ~ok, "actor_updated": delayed}
+
+
+#: td3_update(key, state, batch, config) -> (state, metrics); `config` static.
+td3_update = jax.jit(_td3_update, static_argnames=("config",))
+td3_update_unjitted = _td3_update
+
+
+@jax.jit
+def td3_act(key: jax.Array, state_or_actor_params, obs: jax.Array, deterministic, noise: float = 0.1) -> jax.Array:
+    """mu(obs) if deterministic, else clip(mu(obs) + N(0, noise^2), -1, 1); policy units."""
+    p = state_or_actor_params.actor_params if isinstance(state_or_actor_params, TD3State) else state_or_actor_params
+    mu = nets.det_actor_apply(p, obs)
+    eps = noise * jax.random.normal(key, mu.shape, mu.dtype)
+    return jnp.where(deterministic, mu, jnp.clip(mu + eps, -1.0, 1.0))

@@ -1,0 +1,247 @@
+"""The training program: SAC (or TD3) on the racing world, one compiled chunk at a time.
+
+A chunk is one jitted `lax.scan` over world steps. In each step every ego acts (random actions
+for the first `start_steps` transitions, then the policy), the world steps, the G transitions go
+into the device-resident FIFO buffer, and `updates_per_step` gradient updates run. No host round
+trip happens inside a chunk; between chunks the host logs, evaluates, saves and shows progress.
+
+The whole training state (`TrainState`) is one pytree: learner, buffer, env state, normaliser,
+RNG key and counters, so a checkpoint of it resumes bit-exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from gtsjax.env import Env, EnvParams
+from gtsjax.replay import buffer as rb
+from gtsjax.rl import networks as nets
+from gtsjax.rl.sac import SACConfig, sac_act, sac_init, sac_update_unjitted
+from gtsjax.rl.td3 import TD3Config, td3_act, td3_init
+from gtsjax.rl.td3 import _td3_update as td3_update_unjitted
+from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Presets: `PRESETS["paper"]` (Table III) and `PRESETS["cpu"]`."""
+
+    algo: str = "sac"
+    """'sac' or 'td3'."""
+    n_sims: int = 4
+    """Simulators (paper: 4)."""
+    n_egos: int = 20
+    """Learning cars per simulator (paper: 20)."""
+    n_opponents: int = 1
+    """Opponent slots per ego (0 for stage-1-only runs; 1 for the curriculum)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Actor / critic hidden layers (paper: 2 x 256 ReLU)."""
+    lr: float = 1e-3
+    """Learning rate (paper: 0.001)."""
+    gamma: float = 0.99
+    """Discount (paper: 0.99)."""
+    batch_size: int = 4096
+    """Mini-batch (paper: 4096)."""
+    buffer_size: int = 1_000_000
+    """FIFO replay capacity (paper: 1e6)."""
+    start_steps: int = 40_000
+    """Transitions with uniformly random actions before the policy acts (paper: 4e4)."""
+    updates_per_step: int = 1
+    """Gradient updates per world step (one world step = n_sims * n_egos transitions)."""
+    episode_steps: int = 1000
+    """Episode length at 10 Hz (paper: 1000)."""
+    chunk_steps: int = 250
+    """World steps per compiled chunk (host logs between chunks)."""
+    total_steps: int = 2_000_000
+    """Total transitions (all egos together)."""
+    eval_every_chunks: int = 4
+    """Evaluate the deterministic policy every this many chunks (0: never)."""
+    init_alpha: float = 1.0
+    """SAC initial entropy temperature."""
+    tau: float = 0.005
+    """Polyak rate."""
+    reward_scale: float = 1.0
+    """Reward multiplier inside the critic target."""
+    norm_steps: int = 100
+    """World steps of AI-driven (noisy) rollouts whose states fit the observation z-score."""
+    seed: int = 0
+
+    @property
+    def n_groups(self) -> int:
+        return self.n_sims * self.n_egos
+
+    def learner_config(self):
+        if self.algo == "sac":
+            return SACConfig(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
+                             batch_size=self.batch_size, init_alpha=self.init_alpha,
+                             reward_scale=self.reward_scale)
+        if self.algo == "td3":
+            return TD3Config(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
+                             batch_size=self.batch_size, reward_scale=self.reward_scale)
+        raise ValueError(f"algo must be 'sac' or 'td3', got {self.algo!r}")
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # Table III exactly; updates_per_step is not in the paper (see docs/training.md).
+    "paper": TrainConfig(),
+    # Sized to learn quickly on 2 CPU cores: fewer cars and a smaller batch so that updates are
+    # cheap, more updates per transition, a shorter random phase (docs/training.md).
+    "cpu": TrainConfig(n_sims=1, n_egos=16, n_opponents=0, batch_size=256, buffer_size=300_000,
+                       start_steps=8_000, updates_per_step=2, chunk_steps=250,
+                       total_steps=2_000_000, eval_every_chunks=4, init_alpha=0.2,
+                       reward_scale=0.1),
+    # A tiny run for smoke tests.
+    "smoke": TrainConfig(n_sims=1, n_egos=8, n_opponents=0, hidden=(64, 64), batch_size=128,
+                         buffer_size=20_000, start_steps=800, updates_per_step=1, chunk_steps=50,
+                         total_steps=4000, eval_every_chunks=0, episode_steps=200, norm_steps=20,
+                         init_alpha=0.2, reward_scale=0.1),
+}
+
+
+@struct.dataclass
+class TrainState:
+    """Everything that a resumed run needs, bit for bit."""
+
+    learner: Any
+    buffer: rb.ReplayState
+    env_state: Any
+    obs: jax.Array  # (G, 96) raw observation of the current step
+    norm: ObsNormalizer
+    key: jax.Array  # raw uint32 key data (checkpoint-friendly)
+    transitions: jax.Array  # () int32, transitions collected
+    chunk: jax.Array  # () int32, chunks completed
+
+
+def make_env(cfg: TrainConfig, track, driver=None) -> Env:
+    kw = {} if driver is None else {"driver": driver}
+    return Env.for_track(track, n_sims=cfg.n_sims, n_egos=cfg.n_egos, n_opponents=cfg.n_opponents, **kw)
+
+
+class Trainer:
+    """Builds the compiled chunk for one (config, env). Holds no training state."""
+
+    def __init__(self, cfg: TrainConfig, env: Env):
+        self.cfg = cfg
+        self.env = env
+        self.lcfg = cfg.learner_config()
+        self.scale = jnp.asarray(self.lcfg.action_scale, jnp.float32)
+        if cfg.algo == "sac":
+            self._init, self._update, self._act = sac_init, sac_update_unjitted, sac_act
+        else:
+            self._init, self._update, self._act = td3_init, td3_update_unjitted, td3_act
+        self.run_chunk = jax.jit(self._chunk, donate_argnums=(0,))
+
+    # ------------------------------------------------------------------ init
+    def init(self, key, params: EnvParams, norm_driver=None) -> TrainState:
+        cfg = self.cfg
+        k_learn, k_env, k_norm, k_run = jax.random.split(key, 4)
+        learner = self._init(k_learn, self.lcfg, OBS_DIM, 2)
+        buffer = rb.init(cfg.buffer_size, OBS_DIM, 2)
+        norm = self.fit_normalizer(k_norm, params, norm_driver)
+        env_state, obs = jax.jit(self.env.reset)(k_env, params)
+        return TrainState(learner=learner, buffer=buffer, env_state=env_state, obs=obs, norm=norm,
+                          key=jax.random.key_data(k_run), transitions=jnp.int32(0),
+                          chunk=jnp.int32(0))
+
+    def fit_normalizer(self, key, params: EnvParams, driver=None) -> ObsNormalizer:
+        """z-score statistics from states sampled by a line-following driver with noisy actions
+        (so the samples span the speeds and angles a racing policy sees)."""
+        env = self.env
+        driver = env.driver if driver is None else driver
+
+        def body(carry, k):
+            st, obs = carry
+            k_d, k_n, k_s = jax.random.split(k, 3)
+            act = driver(k_d, st, params)[:, 0]
+            noise = jax.random.normal(k_n, act.shape) * jnp.array([0.1, 0.5])
+            st, obs2, *_ = env.step(k_s, st, act + noise, params)
+            return (st, obs2), obs2
+
+        @jax.jit
+        def collect(key):
+            k0, k1 = jax.random.split(key)
+            st, obs = env.reset(k0, params)
+            _, samples = jax.lax.scan(body, (st, obs), jax.random.split(k1, self.cfg.norm_steps))
+            return samples
+
+        return ObsNormalizer.fit(collect(key))
+
+    # ------------------------------------------------------------------ chunk
+    def _chunk(self, ts: TrainState, params: EnvParams):
+        cfg, env = self.cfg, self.env
+        G = env.n_groups
+
+        def update_many(learner, buffer, key):
+            def one(carry, k):
+                learner = carry
+                k_s, k_u = jax.random.split(k)
+                b = rb.sample(k_s, buffer, cfg.batch_size)
+                b = b.replace(obs=ts.norm(b.obs), next_obs=ts.norm(b.next_obs))
+                learner, m = self._update(k_u, learner, b, self.lcfg)
+                return learner, m["critic_loss"]
+
+            learner, losses = jax.lax.scan(one, learner, jax.random.split(key, cfg.updates_per_step))
+            return learner, jnp.mean(losses)
+
+        def body(carry, _):
+            learner, buffer, st, obs, key, n = carry
+            key, k_pol, k_rand, k_env, k_upd = jax.random.split(key, 5)
+            a_pol = self._act(k_pol, learner, ts.norm(obs), False)
+            a_rand = jax.random.uniform(k_rand, (G, 2), minval=-1.0, maxval=1.0)
+            a = jnp.where(n < cfg.start_steps, a_rand, a_pol)
+            st, obs2, rew, term, trunc, info = env.step(k_env, st, nets.to_env_action(a, self.scale), params)
+            buffer = rb.add(buffer, rb.Transition(obs=obs, action=a, reward=rew,
+                                                   next_obs=info["final_obs"], terminated=term,
+                                                   truncated=trunc))
+            n = n + G
+            ready = (buffer.size >= cfg.batch_size) & (n >= cfg.start_steps)
+            learner, closs = jax.lax.cond(
+                ready, lambda l: update_many(l, buffer, k_upd), lambda l: (l, jnp.float32(jnp.nan)),
+                learner)
+            m = {"reward": jnp.mean(rew), "speed": jnp.mean(info["speed"]),
+                 "wall": jnp.mean(info["rho_w"]), "lap_time": jnp.nanmin(info["lap_time"]),
+                 "laps": jnp.sum(jnp.isfinite(info["lap_time"])), "critic_loss": closs}
+            return (learner, buffer, st, obs2, key, n), m
+
+        key = jax.random.wrap_key_data(ts.key)
+        carry = (ts.learner, ts.buffer, ts.env_state, ts.obs, key, ts.transitions)
+        (learner, buffer, st, obs, key, n), m = jax.lax.scan(body, carry, None, length=cfg.chunk_steps)
+        ts = ts.replace(learner=learner, buffer=buffer, env_state=st, obs=obs,
+                        key=jax.random.key_data(key), transitions=n, chunk=ts.chunk + 1)
+        metrics = {
+            "reward": jnp.mean(m["reward"]), "speed_kmh": 3.6 * jnp.mean(m["speed"]),
+            "wall_frac": jnp.mean(m["wall"]), "laps": jnp.sum(m["laps"]),
+            "best_lap_s": jnp.nanmin(jnp.where(m["laps"] > 0, m["lap_time"], jnp.nan)),
+            "critic_loss": jnp.nanmean(m["critic_loss"]),
+        }
+        return ts, metrics
+
+    # ------------------------------------------------------------------ policy
+    def policy_fn(self):
+        """(actor_params, norm, obs) -> env action, deterministic."""
+        act, scale = self._act, self.scale
+
+        def pol(actor_params, norm, obs):
+            a = act(jax.random.key(0), actor_params, norm(obs), True)
+            return nets.to_env_action(a, scale)
+
+        return pol
+
+
+def _reset_exploration(self, learner, key_data):
+    """Curriculum switch: SAC's temperature and log-std head re-initialised; TD3 unchanged
+    (its exploration noise is a fixed hyper-parameter)."""
+    if self.cfg.algo != "sac":
+        return learner
+    from gtsjax.rl.sac import reset_exploration
+
+    key = jax.random.fold_in(jax.random.wrap_key_data(key_data), 17)
+    return reset_exploration(learner, self.lcfg, key)
+
+
+Trainer.reset_exploration = _reset_exploration

@@ -1,0 +1,156 @@
+"""Checkpoints: bit-identical round trip of a whole training state, atomic writes, clear errors."""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gtsjax import replay
+from gtsjax.rl import checkpoint as ck
+from gtsjax.rl import sac
+
+CFG = sac.SACConfig(hidden=(8, 8))
+
+
+def train_state(seed=0):
+    key = jax.random.key(seed)
+    k1, k2, k3 = jax.random.split(key, 3)
+    st = sac.sac_init(k1, CFG, 5, 2)
+    rb = replay.init(32, 5, 2)
+    b = replay.Transition(jax.random.normal(k2, (20, 5)), jax.random.uniform(k2, (20, 2)),
+                          jax.random.normal(k3, (20,)), jax.random.normal(k3, (20, 5)),
+                          jnp.arange(20) % 4 == 0, jnp.arange(20) % 7 == 0)
+    rb = replay.add(replay.add(rb, b), b)  # wrapped: insert_pos 8, size 32
+    st, _ = sac.sac_update(k3, st, replay.sample(k2, rb, 16), CFG)
+    return {"sac": st, "replay": rb, "key": jax.random.key(seed + 100), "raw_key": jax.random.PRNGKey(seed),
+            "stage": 2, "env_steps": np.int64(12345), "obs_bf16": jnp.ones((3, 4), jnp.bfloat16) / 3}
+
+
+def leaves_as_numpy(tree):
+    out = []
+    for x in jax.tree.leaves(tree):
+        if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x = jax.random.key_data(x)
+        out.append(np.asarray(x))
+    return out
+
+
+def assert_bit_identical(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(leaves_as_numpy(a), leaves_as_numpy(b)):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert x.tobytes() == y.tobytes()
+
+
+def test_round_trip_bit_identical(tmp_path):
+    tree = train_state()
+    p = tmp_path / "ckpt.safetensors"
+    ck.save(p, tree, metadata={"config": dataclasses.asdict(CFG), "stage": 2})
+    back = ck.restore(p, train_state(seed=1))  # template with other values, same structure
+    assert_bit_identical(tree, back)
+    assert jnp.issubdtype(back["key"].dtype, jax.dtypes.prng_key)
+    assert back["stage"] == 2 and isinstance(back["stage"], int)
+    assert int(back["replay"].insert_pos) == 8 and int(back["replay"].size) == 32
+    meta = ck.read_metadata(p)
+    assert meta["stage"] == 2 and tuple(meta["config"]["hidden"]) == (8, 8)
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+
+
+def test_restored_state_continues_identically(tmp_path):
+    tree = train_state()
+    p = tmp_path / "c.safetensors"
+    ck.save(p, tree)
+    back = ck.restore(p, tree)
+    k = jax.random.key(9)
+    batch = replay.sample(k, tree["replay"], 16)
+    s1, _ = sac.sac_update(k, tree["sac"], batch, CFG)
+    s2, _ = sac.sac_update(k, back["sac"], replay.sample(k, back["replay"], 16), CFG)
+    assert_bit_identical(s1, s2)
+
+
+def test_failed_write_leaves_previous_checkpoint(tmp_path, monkeypatch):
+    p = tmp_path / "c.safetensors"
+    old = train_state(0)
+    ck.save(p, old)
+    before = p.read_bytes()
+
+    def broken_writer(tensors, path, metadata):
+        with open(path, "wb") as f:
+            f.write(b"\x00" * 100)  # half-written file, then the process "dies"
+        raise KeyboardInterrupt("killed mid-save")
+
+    monkeypatch.setattr(ck, "_save_file", broken_writer)
+    with pytest.raises(KeyboardInterrupt):
+        ck.save(p, train_state(1))
+    assert p.read_bytes() == before
+    assert_bit_identical(ck.restore(p, old), old)
+    assert os.listdir(tmp_path) == ["c.safetensors"]  # temp file cleaned up
+
+
+def test_missing_file(tmp_path):
+    p = tmp_path / "nope.safetensors"
+    with pytest.raises(ck.CheckpointError, match="nope.safetensors: checkpoint file not found"):
+        ck.restore(p, train_state())
+
+
+def test_truncated_file(tmp_path):
+    p = tmp_path / "c.safetensors"
+    ck.save(p, train_state())
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ck.CheckpointError, match="c.safetensors: corrupt"):
+        ck.restore(p, train_state())
+
+
+def test_garbage_file(tmp_path):
+    p = tmp_path / "g.safetensors"
+    p.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ck.CheckpointError, match="g.safetensors"):
+        ck.restore(p, train_state())
+
+
+def test_flipped_data_byte_detected(tmp_path):
+    p = tmp_path / "c.safetensors"
+    ck.save(p, train_state())
+    data = bytearray(p.read_bytes())
+    data[-3] ^= 0xFF  # inside the last tensor's data
+    p.write_bytes(bytes(data))
+    with pytest.raises(ck.CheckpointError, match="checksum mismatch"):
+        ck.restore(p, train_state())
+
+
+def test_mismatched_template(tmp_path):
+    p = tmp_path / "c.safetensors"
+    ck.save(p, train_state())
+    bad = train_state()
+    bad["replay"] = replay.init(64, 5, 2)  # other capacity
+    with pytest.raises(ck.CheckpointError, match=r"leaf \['replay'\]\.obs is array float32\(32, 5\)"):
+        ck.restore(p, bad)
+    bad = train_state()
+    bad["obs_bf16"] = jnp.ones((3, 4), jnp.float32)  # other dtype
+    with pytest.raises(ck.CheckpointError, match="bfloat16"):
+        ck.restore(p, bad)
+    bad = train_state()
+    del bad["stage"]
+    with pytest.raises(ck.CheckpointError, match="leaves"):
+        ck.restore(p, bad)
+
+
+def test_foreign_safetensors_file(tmp_path):
+    import safetensors.numpy
+    p = tmp_path / "f.safetensors"
+    safetensors.numpy.save_file({"a": np.zeros(3, np.float32)}, str(p))
+    with pytest.raises(ck.CheckpointError, match="not a gtsjax checkpoint"):
+        ck.restore(p, {"a": np.zeros(3, np.float32)})
+
+
+def test_no_pickle_in_file(tmp_path):
+    p = tmp_path / "c.safetensors"
+    ck.save(p, train_state())
+    n = int.from_bytes(p.read_bytes()[:8], "little")
+    header = json.loads(p.read_bytes()[8 : 8 + n])  # plain JSON header, safetensors format
+    assert "__metadata__" in header

@@ -1,0 +1,121 @@
+"""FIFO ring buffer: wrap-around contents, insert_pos / size, sampling only written rows, aligned fields."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gtsjax import replay
+
+
+def rows(start, n, obs_dim=3, act_dim=2):
+    """Rows whose every field encodes its global index i (so alignment can be checked)."""
+    i = np.arange(start, start + n, dtype=np.float32)
+    return replay.Transition(
+        obs=jnp.asarray(np.repeat(i[:, None], obs_dim, 1)),
+        action=jnp.asarray(np.repeat(-i[:, None], act_dim, 1)),
+        reward=jnp.asarray(i * 10),
+        next_obs=jnp.asarray(np.repeat(i[:, None] + 0.5, obs_dim, 1)),
+        terminated=jnp.asarray(i.astype(int) % 3 == 0),
+        truncated=jnp.asarray(i.astype(int) % 5 == 0),
+    )
+
+
+def assert_aligned(t):
+    i = np.asarray(t.obs[:, 0])
+    np.testing.assert_array_equal(np.asarray(t.obs), np.repeat(i[:, None], t.obs.shape[1], 1))
+    np.testing.assert_array_equal(np.asarray(t.action[:, 0]), -i)
+    np.testing.assert_array_equal(np.asarray(t.reward), i * 10)
+    np.testing.assert_array_equal(np.asarray(t.next_obs[:, 0]), i + 0.5)
+    np.testing.assert_array_equal(np.asarray(t.terminated), i.astype(int) % 3 == 0)
+    np.testing.assert_array_equal(np.asarray(t.truncated), i.astype(int) % 5 == 0)
+
+
+def test_init_shapes_dtypes():
+    s = replay.init(7, 3, 2)
+    assert s.obs.shape == (7, 3) and s.next_obs.shape == (7, 3) and s.action.shape == (7, 2)
+    assert s.reward.shape == (7,) and s.terminated.dtype == jnp.bool_ and s.truncated.dtype == jnp.bool_
+    assert s.insert_pos.dtype == jnp.int32 and s.size.dtype == jnp.int32
+    assert int(s.size) == 0 and not bool(replay.is_full(s))
+
+
+def test_fifo_wraparound_contents_insert_pos_and_size():
+    c = 10
+    s = replay.init(c, 3, 2)
+    add = jax.jit(replay.add)
+    written = []
+    for k, n in enumerate([4, 4, 4, 3, 7]):  # 22 rows in total, wraps twice
+        start = sum(len(w) for w in written)
+        s = add(s, rows(start, n))
+        written.append(list(range(start, start + n)))
+        total = start + n
+        assert int(s.insert_pos) == total % c
+        assert int(s.size) == min(total, c)
+        assert bool(replay.is_full(s)) == (total >= c)
+    flat = [i for w in written for i in w]
+    # Row r holds the newest global index i with i % c == r.
+    expect = np.zeros(c, np.float32)
+    for i in flat:
+        expect[i % c] = i
+    np.testing.assert_array_equal(np.asarray(s.obs[:, 0]), expect)
+    full = replay.Transition(s.obs, s.action, s.reward, s.next_obs, s.terminated, s.truncated)
+    assert_aligned(full)
+    # The oldest c rows are gone, the newest c remain.
+    assert sorted(expect.tolist()) == flat[-c:]
+
+
+def test_add_full_capacity_batch_and_too_large():
+    s = replay.add(replay.init(5, 3, 2), rows(0, 5))
+    assert int(s.insert_pos) == 0 and int(s.size) == 5
+    with pytest.raises(ValueError, match="exceeds capacity"):
+        replay.add(s, rows(0, 6))
+    with pytest.raises(ValueError, match="batch.obs has shape"):
+        replay.add(s, rows(0, 2, obs_dim=4))
+
+
+def test_donated_add_matches_plain_add():
+    s1 = replay.add(replay.add(replay.init(6, 3, 2), rows(0, 4)), rows(4, 4))
+    s2 = replay.add_jit(replay.add_jit(replay.init(6, 3, 2), rows(0, 4)), rows(4, 4))
+    for a, b in zip(jax.tree.leaves(s1), jax.tree.leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_samples_only_written_rows_and_aligned():
+    s = replay.add(replay.init(100, 3, 2), rows(1, 7))  # indices 1..7 in rows 0..6; rows 7.. are zeros
+    t = jax.jit(replay.sample, static_argnums=2)(jax.random.key(0), s, 2000)
+    i = np.asarray(t.obs[:, 0])
+    assert set(i.tolist()) == set(range(1, 8))  # every written row is reached, no unwritten row
+    assert_aligned(t)
+    assert t.obs.dtype == jnp.float32
+
+
+def test_sample_after_wrap_covers_whole_buffer():
+    s = replay.add(replay.add(replay.init(8, 3, 2), rows(0, 8)), rows(8, 3))
+    t = replay.sample(jax.random.key(1), s, 4000)
+    assert set(np.asarray(t.obs[:, 0]).tolist()) == set(range(3, 11))
+    assert_aligned(t)
+
+
+def test_can_sample_threshold_and_determinism():
+    s = replay.add(replay.init(50, 3, 2), rows(0, 20))
+    assert bool(replay.can_sample(s, 20)) and not bool(replay.can_sample(s, 21))
+    a = replay.sample(jax.random.key(5), s, 64)
+    b = replay.sample(jax.random.key(5), s, 64)
+    c = replay.sample(jax.random.key(6), s, 64)
+    np.testing.assert_array_equal(np.asarray(a.obs), np.asarray(b.obs))
+    assert not np.array_equal(np.asarray(a.obs), np.asarray(c.obs))
+
+
+def test_bfloat16_observations():
+    s = replay.add(replay.init(4, 3, 2, obs_dtype=jnp.bfloat16), rows(0, 3))
+    assert s.obs.dtype == jnp.bfloat16
+    t = replay.sample(jax.random.key(0), s, 16)
+    assert t.obs.dtype == jnp.float32
+    assert_aligned(t)  # small integers are exact in bfloat16
+
+
+def test_memory_at_paper_size_under_budget():
+    s = jax.eval_shape(lambda: replay.init(1_000_000, 96, 2))
+    nbytes = sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(s))
+    assert nbytes == 782_000_008
+    assert nbytes < 0.8e9

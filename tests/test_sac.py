@@ -1,0 +1,378 @@
+"""SAC / TD3 learner: stable log-prob, hand-computed targets and losses, skip of non-finite updates,
+determinism, no recompiles, exploration reset, and a small learning smoke test."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gtsjax import replay
+from gtsjax.rl import networks as nets
+from gtsjax.rl import sac, td3
+
+OBS, ACT = 3, 2
+TINY = sac.SACConfig(hidden=(4, 4), gamma=0.9, tau=0.1, lr=1e-2, action_scale=(1.0, 1.0))
+# jitted views of the pure helpers (eager dispatch compiles every primitive: slower in tests)
+critic_target = jax.jit(sac.critic_target, static_argnames="config")
+sac_losses = jax.jit(sac.sac_losses, static_argnames="config")
+
+
+def make_batch(seed, b=8, obs_dim=OBS, act_dim=ACT):
+    """A random batch from numpy (eager jax.random would compile a kernel per shape)."""
+    rng = np.random.default_rng(seed)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return replay.Transition(
+        obs=f32(rng.normal(size=(b, obs_dim))),
+        action=f32(rng.uniform(-1, 1, size=(b, act_dim))),
+        reward=f32(rng.normal(size=(b,))),
+        next_obs=f32(rng.normal(size=(b, obs_dim))),
+        terminated=jnp.asarray(np.arange(b) % 3 == 0),
+        truncated=jnp.asarray(np.arange(b) % 4 == 1),
+    )
+
+
+def np_mlp(p, x, activate_last=False):
+    layers = p["layers"]
+    for i, l in enumerate(layers):
+        x = x @ np.asarray(l["w"], np.float64) + np.asarray(l["b"], np.float64)
+        if i < len(layers) - 1 or activate_last:
+            x = np.maximum(x, 0)
+    return x
+
+
+def np_actor(p, obs):
+    h = np_mlp(p["torso"], obs, activate_last=True)
+    mean = h @ np.asarray(p["mean"]["w"], np.float64) + np.asarray(p["mean"]["b"], np.float64)
+    log_std = np.clip(h @ np.asarray(p["log_std"]["w"], np.float64) + np.asarray(p["log_std"]["b"], np.float64),
+                      nets.LOG_STD_MIN, nets.LOG_STD_MAX)
+    return mean, log_std
+
+
+def np_q(cp, obs, act):
+    x = np.concatenate([obs, act], -1)
+    return np.stack([np_mlp(jax.tree.map(lambda a: a[j], cp), x)[:, 0] for j in range(2)])
+
+
+def np_sample(p, obs, eps):
+    """Naive formula: Normal log-density minus log(1 - tanh(u)^2)."""
+    mean, log_std = np_actor(p, obs)
+    std = np.exp(log_std)
+    u = mean + std * eps
+    logp = np.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi), -1)
+    logp -= np.sum(np.log(1 - np.tanh(u) ** 2), -1)
+    return np.tanh(u), logp
+
+
+# ----------------------------------------------------------------------------------------- log-prob
+
+
+def test_tanh_log_det_finite_at_50():
+    u = jnp.array([-50.0, -20.0, 0.0, 20.0, 50.0])
+    v = nets.tanh_log_det_jacobian(u)
+    assert bool(jnp.all(jnp.isfinite(v)))
+    np.testing.assert_allclose(np.asarray(v), 2 * (math.log(2) - np.abs(u) - np.log1p(np.exp(-2 * np.abs(u)))),
+                               rtol=1e-6)
+    assert not bool(jnp.all(jnp.isfinite(jnp.log(1 - jnp.tanh(u) ** 2))))  # the naive form fails here
+    g = jax.grad(lambda x: jnp.sum(nets.tanh_log_det_jacobian(x)))(u)
+    assert bool(jnp.all(jnp.isfinite(g)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-50, 50), st.floats(-5, 5), st.floats(nets.LOG_STD_MIN, nets.LOG_STD_MAX))
+def test_squashed_log_prob_finite_property(u, mean, log_std):
+    lp = nets.squashed_log_prob(jnp.array([u], jnp.float32), jnp.array([mean]), jnp.array([log_std]))
+    assert bool(jnp.isfinite(lp).all())
+
+
+def test_log_prob_matches_naive_where_accurate():
+    u = jnp.linspace(-3, 3, 61)
+    naive = np.log(1 - np.tanh(np.asarray(u, np.float64)) ** 2)
+    np.testing.assert_allclose(np.asarray(nets.tanh_log_det_jacobian(u)), naive, rtol=1e-5, atol=1e-5)
+
+
+def test_actor_sample_log_prob_matches_naive():
+    key = jax.random.key(0)
+    p = nets.actor_init(key, OBS, ACT, (4, 4))
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(16, OBS)), jnp.float32)
+    a, logp = nets.actor_sample(jax.random.key(2), p, obs)
+    eps = np.asarray(jax.random.normal(jax.random.key(2), (16, ACT)), np.float64)
+    a_np, logp_np = np_sample(p, np.asarray(obs, np.float64), eps)
+    np.testing.assert_allclose(np.asarray(a), a_np, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(logp), logp_np, rtol=1e-4, atol=1e-4)
+    assert bool(jnp.all(jnp.abs(a) <= 1))
+
+
+def test_saturated_actor_log_prob_finite():
+    p = nets.actor_init(jax.random.key(0), OBS, ACT, (4, 4))
+    p["mean"]["b"] = jnp.array([50.0, -50.0])
+    _, logp = nets.actor_sample(jax.random.key(1), p, jnp.zeros((4, OBS)))
+    assert bool(jnp.all(jnp.isfinite(logp)))
+
+
+def test_action_scaling_round_trip():
+    a = jnp.array([[1.0, -1.0], [0.5, 0.25]])
+    env = nets.to_env_action(a, nets.GTS_ACTION_SCALE)
+    np.testing.assert_allclose(np.asarray(env[0]), [math.pi / 6, -1.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(nets.to_policy_action(env, nets.GTS_ACTION_SCALE)), np.asarray(a), rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------ SAC target / losses
+
+
+def test_critic_target_hand_computed():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    # make target critics differ from the online ones
+    rng = np.random.default_rng(7)
+    tgt = jax.tree.map(lambda x: x + jnp.asarray(0.3 * rng.normal(size=x.shape), jnp.float32),
+                       state.target_critic_params)
+    batch = make_batch(1)
+    key, alpha = jax.random.key(3), 0.37
+    y = critic_target(key, state.actor_params, tgt, alpha, batch, config=TINY)
+    eps = np.asarray(jax.random.normal(key, (8, ACT)), np.float64)
+    nobs = np.asarray(batch.next_obs, np.float64)
+    a2, logp2 = np_sample(state.actor_params, nobs, eps)
+    qmin = np_q(tgt, nobs, a2).min(0)
+    term = np.asarray(batch.terminated, np.float64)
+    y_np = np.asarray(batch.reward, np.float64) + 0.9 * (1 - term) * (qmin - alpha * logp2)
+    np.testing.assert_allclose(np.asarray(y), y_np, rtol=1e-5, atol=1e-5)
+    # terminal rows are pure reward; truncated rows bootstrap like any other
+    np.testing.assert_allclose(np.asarray(y)[term == 1], np.asarray(batch.reward)[term == 1], rtol=1e-6)
+    y_untrunc = critic_target(key, state.actor_params, tgt, alpha,
+                                  batch.replace(truncated=jnp.zeros_like(batch.truncated)), config=TINY)
+    np.testing.assert_array_equal(np.asarray(y), np.asarray(y_untrunc))
+
+
+def test_losses_hand_computed():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    batch = make_batch(1)
+    key, log_alpha = jax.random.key(4), jnp.float32(-0.5)
+    lc, la, lal, aux = sac_losses(key, state.actor_params, state.critic_params, state.target_critic_params,
+                                      log_alpha, batch, config=TINY)
+    k_next, k_pi = jax.random.split(key)
+    alpha = math.exp(-0.5)
+    y = np.asarray(critic_target(k_next, state.actor_params, state.target_critic_params, alpha, batch, config=TINY),
+                   np.float64)
+    obs = np.asarray(batch.obs, np.float64)
+    q = np_q(state.critic_params, obs, np.asarray(batch.action, np.float64))
+    np.testing.assert_allclose(float(lc), np.sum(np.mean(0.5 * (q - y) ** 2, -1)), rtol=1e-5)
+    eps = np.asarray(jax.random.normal(k_pi, (8, ACT)), np.float64)
+    a, logp = np_sample(state.actor_params, obs, eps)
+    qpi = np_q(state.critic_params, obs, a).min(0)
+    np.testing.assert_allclose(float(la), np.mean(alpha * logp - qpi), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(float(lal), 0.5 * np.mean(logp - ACT), rtol=1e-4, atol=1e-5)  # -log_a*(logp+H)
+    # d alpha_loss / d log_alpha = -(mean logp + target_entropy)
+    g = jax.grad(lambda la_: sac_losses(key, state.actor_params, state.critic_params,
+                                            state.target_critic_params, la_, batch, config=TINY)[2])(log_alpha)
+    np.testing.assert_allclose(float(g), -(np.mean(logp) - ACT), rtol=1e-4)
+
+
+def test_update_polyak_and_counters():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    new, m = sac.sac_update(jax.random.key(1), state, make_batch(2), TINY)
+    assert int(new.step) == 1 and int(new.n_skipped_updates) == 0 and not bool(m["skipped"])
+    for t_new, c_new, t_old in zip(jax.tree.leaves(new.target_critic_params), jax.tree.leaves(new.critic_params),
+                                   jax.tree.leaves(state.target_critic_params)):
+        np.testing.assert_allclose(np.asarray(t_new), 0.9 * np.asarray(t_old) + 0.1 * np.asarray(c_new), rtol=1e-6,
+                                   atol=1e-7)
+    changed = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    assert changed(new.actor_params, state.actor_params) and changed(new.critic_params, state.critic_params)
+    assert float(new.log_alpha) != float(state.log_alpha)
+
+
+def test_scan_of_updates_equals_python_loop():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    b = make_batch(2)
+    keys = jax.random.split(jax.random.key(1), 4)
+    loop = state
+    for k in keys:
+        loop, _ = sac.sac_update(k, loop, b, TINY)
+    scanned, _ = jax.jit(lambda s: jax.lax.scan(lambda s, k: sac.sac_update(k, s, b, TINY), s, keys))(state)
+    assert int(scanned.step) == 4
+    for x, y in zip(jax.tree.leaves(loop), jax.tree.leaves(scanned)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("field", ["reward", "obs", "action"])
+def test_nonfinite_batch_is_skipped(field):
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    b = make_batch(2)
+    bad = b.replace(**{field: getattr(b, field).at[0].set(jnp.nan)})
+    new, m = sac.sac_update(jax.random.key(1), state, bad, TINY)
+    assert bool(m["skipped"]) and int(new.n_skipped_updates) == 1 and int(new.step) == 0
+    for x, y in zip(jax.tree.leaves(new.replace(n_skipped_updates=state.n_skipped_updates)), jax.tree.leaves(state)):
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
+    # a good batch afterwards still trains
+    new2, m2 = sac.sac_update(jax.random.key(1), new, b, TINY)
+    assert not bool(m2["skipped"]) and int(new2.step) == 1 and int(new2.n_skipped_updates) == 1
+
+
+def test_determinism_bits():
+    def run(seed):
+        s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+        for i in range(3):
+            s, _ = sac.sac_update(jax.random.fold_in(jax.random.key(seed), i), s, make_batch(i), TINY)
+        return [np.asarray(x).tobytes() for x in jax.tree.leaves(s)]
+
+    assert run(1) == run(1)
+    assert run(1) != run(2)
+
+
+def test_second_call_does_not_recompile():
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    b = make_batch(2)
+    s, _ = sac.sac_update(jax.random.key(1), s, b, TINY)
+    sac.sac_act(jax.random.key(0), s, b.obs, True)
+    with jax.log_compiles():
+        n0 = sac.sac_update._cache_size()
+        s, _ = sac.sac_update(jax.random.key(2), s, b, TINY)
+        s = sac.reset_exploration(s, TINY)
+        s, _ = sac.sac_update(jax.random.key(3), s, b, TINY)
+        assert sac.sac_update._cache_size() == n0
+        n1 = sac.sac_act._cache_size()
+        sac.sac_act(jax.random.key(0), s, b.obs, False)
+        sac.sac_act(jax.random.key(0), s.actor_params, b.obs, jnp.array(True))
+        assert sac.sac_act._cache_size() <= n1 + 1  # params-only call is another input structure
+
+
+def test_bad_batch_shape_fails_at_trace_time():
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    with pytest.raises(ValueError, match=r"batch.obs must be \(B, 3\)"):
+        sac.sac_update(jax.random.key(1), s, make_batch(2, obs_dim=4), TINY)
+
+
+def test_act_deterministic_and_stochastic():
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(5, OBS)), jnp.float32)
+    d1 = sac.sac_act(jax.random.key(2), s, obs, True)
+    d2 = sac.sac_act(jax.random.key(3), s.actor_params, obs, True)
+    np.testing.assert_array_equal(np.asarray(d1), np.asarray(d2))
+    mean, _ = nets.actor_apply(s.actor_params, obs)
+    np.testing.assert_allclose(np.asarray(d1), np.tanh(np.asarray(mean)), rtol=1e-6)
+    r1 = sac.sac_act(jax.random.key(2), s, obs, False)
+    assert r1.shape == (5, ACT) and not np.array_equal(np.asarray(r1), np.asarray(d1))
+    assert bool(jnp.all(jnp.abs(r1) <= 1))
+
+
+def test_reset_exploration():
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    for i in range(3):
+        s, _ = sac.sac_update(jax.random.key(i), s, make_batch(i), TINY)
+    assert float(s.log_alpha) != 0.0
+    r = sac.reset_exploration(s, TINY)
+    assert float(r.log_alpha) == 0.0 and int(r.alpha_opt_state[0].count) == 0
+    assert jax.tree.structure(r) == jax.tree.structure(s)
+    for x, y in zip(jax.tree.leaves(r.actor_params), jax.tree.leaves(s.actor_params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    r2 = sac.reset_exploration(s, TINY, key=jax.random.key(9))
+    np.testing.assert_array_equal(np.asarray(r2.actor_params["log_std"]["b"]), 0.0)
+    np.testing.assert_array_equal(np.asarray(r2.actor_params["mean"]["w"]), np.asarray(s.actor_params["mean"]["w"]))
+    assert float(jnp.abs(r2.actor_opt_state[0].mu["log_std"]["w"]).max()) == 0.0
+    assert float(jnp.abs(r2.actor_opt_state[0].mu["mean"]["w"]).max()) > 0.0
+    assert jax.tree.structure(r2) == jax.tree.structure(s)
+
+
+# ----------------------------------------------------------------------------------------------- TD3
+
+TD3TINY = td3.TD3Config(hidden=(4, 4), gamma=0.9, tau=0.1, lr=1e-2, action_scale=(1.0, 1.0))
+
+
+def test_td3_target_smoothing_clip():
+    import dataclasses
+    cfg = dataclasses.replace(TD3TINY, policy_noise=10.0, noise_clip=0.3)
+    s = td3.td3_init(jax.random.key(0), cfg, OBS, ACT)
+    nobs = jnp.asarray(np.random.default_rng(1).normal(size=(512, OBS)) * 0.1, jnp.float32)
+    mu = np.asarray(nets.det_actor_apply(s.target_actor_params, nobs))
+    a = np.asarray(td3.target_action(jax.random.key(2), s.target_actor_params, nobs, cfg))
+    assert np.all(np.abs(a) <= 1.0)
+    d = a - mu
+    inside = np.abs(mu + np.sign(d) * 0.3) < 1  # rows where the action clip does not bind
+    assert np.all(np.abs(d) <= 0.3 + 1e-6)
+    # noise std 10: P(|eps| < 0.3) is 2.4 %, so nearly every offset sits exactly on the clip
+    assert np.mean(np.isclose(np.abs(d[inside]), 0.3, rtol=1e-5)) > 0.9
+    # target = r + gamma (1 - term) min Q'(s', a')
+    batch = make_batch(3)
+    y = td3.critic_target(jax.random.key(4), s.target_actor_params, s.target_critic_params, batch, cfg)
+    a2 = np.asarray(td3.target_action(jax.random.key(4), s.target_actor_params, batch.next_obs, cfg), np.float64)
+    q = np_q(s.target_critic_params, np.asarray(batch.next_obs, np.float64), a2).min(0)
+    y_np = np.asarray(batch.reward) + 0.9 * (1 - np.asarray(batch.terminated, np.float64)) * q
+    np.testing.assert_allclose(np.asarray(y), y_np, rtol=1e-5, atol=1e-5)
+
+
+def test_td3_delayed_actor_and_skip():
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    b = make_batch(1)
+    s1, m1 = td3.td3_update(jax.random.key(2), s, b, TD3TINY)
+    assert not bool(m1["actor_updated"])
+    np.testing.assert_array_equal(np.asarray(s1.actor_params["out"]["w"]), np.asarray(s.actor_params["out"]["w"]))
+    np.testing.assert_array_equal(np.asarray(s1.target_critic_params["layers"][0]["w"]),
+                                  np.asarray(s.target_critic_params["layers"][0]["w"]))
+    s2, m2 = td3.td3_update(jax.random.key(3), s1, b, TD3TINY)
+    assert bool(m2["actor_updated"]) and int(s2.step) == 2
+    assert not np.array_equal(np.asarray(s2.actor_params["out"]["w"]), np.asarray(s1.actor_params["out"]["w"]))
+    bad = b.replace(reward=b.reward.at[2].set(jnp.inf))
+    s3, m3 = td3.td3_update(jax.random.key(4), s2, bad, TD3TINY)
+    assert bool(m3["skipped"]) and int(s3.n_skipped_updates) == 1 and int(s3.step) == 2
+    a = td3.td3_act(jax.random.key(0), s3, b.obs, True)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(nets.det_actor_apply(s3.actor_params, b.obs)))
+    assert bool(jnp.all(jnp.abs(td3.td3_act(jax.random.key(0), s3, b.obs, False, 5.0)) <= 1))
+
+
+# --------------------------------------------------------------------------------- learning smoke
+
+
+def _point_env_step(x, a):
+    """1-D point that moves 0.1 * a per step toward target 0; reward -|x'|."""
+    x2 = jnp.clip(x + 0.1 * a[..., 0], -2.0, 2.0)
+    return x2, -jnp.abs(x2)
+
+
+def _rollout_return(key, policy, n=256, horizon=20):
+    x = jax.random.uniform(key, (n,), minval=-1, maxval=1)
+
+    def body(carry, k):
+        x, ret = carry
+        x, r = _point_env_step(x, policy(k, x[:, None]))
+        return (x, ret + r), None
+
+    (_, ret), _ = jax.lax.scan(body, (x, jnp.zeros(n)), jax.random.split(jax.random.key(123), horizon))
+    return float(jnp.mean(ret))
+
+
+def test_sac_learns_point_mass():
+    cfg = sac.SACConfig(hidden=(64, 64), lr=3e-3, gamma=0.9, tau=0.02, batch_size=128, action_scale=(1.0,))
+    n_envs, horizon, iters = 16, 20, 1000
+
+    @jax.jit
+    def train(key):
+        k0, k1, key = jax.random.split(key, 3)
+        st_ = sac.sac_init(k0, cfg, 1, 1)
+        rb = replay.init(20_000, 1, 1)
+        x = jax.random.uniform(k1, (n_envs,), minval=-1, maxval=1)
+
+        def it(carry, k):
+            st_, rb, x, t = carry
+            ka, kr, ks, ku = jax.random.split(k, 4)
+            a = sac.sac_act(ka, st_, x[:, None], False)
+            x2, r = _point_env_step(x, a)
+            done = jnp.full((n_envs,), (t + 1) % horizon == 0)
+            rb = replay.add(rb, replay.Transition(x[:, None], a, r, x2[:, None], jnp.zeros(n_envs, bool), done))
+            x_reset = jax.random.uniform(kr, (n_envs,), minval=-1, maxval=1)
+            x = jnp.where(done, x_reset, x2)
+            st_, _ = sac.sac_update(ku, st_, replay.sample(ks, rb, cfg.batch_size), cfg)
+            return (st_, rb, x, t + 1), None
+
+        (st_, *_), _ = jax.lax.scan(it, (st_, rb, x, jnp.int32(0)), jax.random.split(key, iters))
+        return st_
+
+    st_ = train(jax.random.key(0))
+    assert int(st_.n_skipped_updates) == 0
+    ek = jax.random.key(77)
+    rand = _rollout_return(ek, lambda k, o: jax.random.uniform(k, (o.shape[0], 1), minval=-1, maxval=1))
+    learned = _rollout_return(ek, lambda k, o: sac.sac_act(k, st_, o, True))
+    best = _rollout_return(ek, lambda k, o: -jnp.sign(o) * jnp.minimum(1.0, jnp.abs(o) / 0.1))
+    print(f"random {rand:.2f} learned {learned:.2f} best {best:.2f}")
+    assert learned > -3.0 > rand + 5.0  # random is about -11, optimal about -1.7
