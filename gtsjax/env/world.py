@@ -192,7 +192,7 @@ class Env:
         pos = jnp.where(active[..., None], pos, 1e6)
         car = CarState.at_rest(pos, yaw, speed)
         z = jnp.zeros((G, C))
-        inf = jnp.full((G, C), jnp.inf)
+        inf = jnp.full((G, C), jnp.inf, jnp.float32)
         return WorldState(
             car=car, idx=index_at(tr, s_all), s=s_all, progress=z, active=active, pace=pace,
             lat_offset=lat_off, prev_steer=jnp.zeros(G), t=jnp.zeros(G, jnp.int32),

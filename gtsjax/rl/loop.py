@@ -67,7 +67,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     meta = {"config": _jsonable(cfg), "track": track.name, "stages": _jsonable(stages),
             "algo": cfg.algo, "hidden": list(cfg.hidden),
             "action_scale": list(cfg.learner_config().action_scale)}
-    from gtsjax.opponents import default_driver_params
+    from gtsjax.opponents.scripted import default_driver_params
 
     driver_params = default_driver_params(track)
 

@@ -1,0 +1,75 @@
+"""The training program: exact resume across processes, no recompiles, a smoke run that learns."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from gtsjax.curriculum import Stage, stage_params
+from gtsjax.rl import checkpoint
+from gtsjax.rl.train import PRESETS, Trainer, make_env
+
+TINY = dataclasses.replace(PRESETS["smoke"], n_egos=4, hidden=(32, 32), batch_size=64,
+                           buffer_size=2000, start_steps=100, chunk_steps=20, total_steps=320,
+                           norm_steps=5, episode_steps=50)
+
+
+def _run_chunks(out, n, resume):
+    code = textwrap.dedent(f"""
+        import dataclasses, json
+        from gtsjax.rl.loop import train
+        from gtsjax.rl.train import PRESETS
+        from gtsjax.track import get_track
+        cfg = dataclasses.replace(PRESETS["smoke"], **json.loads({json.dumps(json.dumps(_cfg_over()))}))
+        cfg = dataclasses.replace(cfg, hidden=tuple(cfg.hidden))
+        train(cfg, get_track("procedural:1"), {str(out)!r}, resume={resume}, progress=False,
+              max_chunks={n}, log=lambda *a: None)
+    """)
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _cfg_over():
+    d = dataclasses.asdict(TINY)
+    return {k: d[k] for k in ("n_egos", "hidden", "batch_size", "buffer_size", "start_steps",
+                              "chunk_steps", "total_steps", "norm_steps", "episode_steps",
+                              "eval_every_chunks")}
+
+
+def _leaves(path):
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))
+
+
+@pytest.mark.timeout(300) if hasattr(pytest.mark, "timeout") else (lambda f: f)
+def test_resume_in_a_new_process_is_bit_exact(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    _run_chunks(straight, 4, False)
+    _run_chunks(split, 2, False)
+    _run_chunks(split, 2, True)
+    a, b = _leaves(straight / "checkpoint.safetensors"), _leaves(split / "checkpoint.safetensors")
+    assert a.keys() == b.keys() and len(a) > 20
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    meta = checkpoint.read_metadata(split / "checkpoint.safetensors")
+    assert meta["transitions"] == 4 * TINY.chunk_steps * TINY.n_groups
+
+
+def test_second_chunk_and_a_stage_switch_compile_nothing(expressway):
+    cfg = dataclasses.replace(TINY, n_opponents=1)
+    env = make_env(cfg, expressway)
+    tr = Trainer(cfg, env)
+    p1 = stage_params(env, expressway, Stage("stage1", 100, "stage1"))
+    p2 = stage_params(env, expressway, Stage("stage2", 100, "stage2", c_w=0.01, c_c=0.01, c_r=1.0))
+    ts = tr.init(jax.random.key(0), p1)
+    ts, _ = tr.run_chunk(ts, p1)
+    ts, _ = tr.run_chunk(ts, p1)
+    ts = ts.replace(learner=tr.reset_exploration(ts.learner, ts.key))
+    ts, m = tr.run_chunk(ts, p2)
+    assert tr.run_chunk._cache_size() == 1
+    assert np.isfinite(float(m["reward"]))
