@@ -87,7 +87,10 @@ def _discs(pos, yaw, p: VehicleParams):
 def car_contact(car: CarState, active, p: VehicleParams):
     """Resolve contacts between the C cars of each group (cars of other groups never interact).
 
-    Only the C (C - 1) / 2 unordered pairs are evaluated (1 pair for C = 2, 15 for C = 6).
+    Broad phase: if no two active cars of any group are closer than a body length plus a width,
+    nothing can touch and the narrow phase is skipped (`lax.cond`; same result, and on a CPU the
+    narrow phase's many small kernels cost more than the arithmetic). Narrow phase: only the
+    C (C - 1) / 2 unordered pairs are evaluated (1 pair for C = 2, 15 for C = 6).
 
     Args:
       car: CarState with batch shape (G, C); active: (G, C) bool (inactive cars take no part).
@@ -96,6 +99,16 @@ def car_contact(car: CarState, active, p: VehicleParams):
     """
     n_cars = car.pos.shape[-2]
     ii, jj = np.triu_indices(n_cars, k=1)  # static pair list
+    dc = car.pos[:, :, None, :] - car.pos[:, None, :, :]
+    reach = p.length + p.width
+    pair_ok = active[:, :, None] & active[:, None, :] & ~jnp.eye(n_cars, dtype=bool)
+    near = jnp.any(pair_ok & (jnp.sum(dc * dc, -1) < reach * reach))
+    no_hit = jnp.zeros(active.shape, bool)
+    return jax.lax.cond(near, lambda c: _narrow_phase(c, active, p, ii, jj), lambda c: (c, no_hit), car)
+
+
+def _narrow_phase(car: CarState, active, p: VehicleParams, ii, jj):
+    n_cars = car.pos.shape[-2]
     disc, rad = _discs(car.pos, car.yaw, p)  # (G, C, 3, 2)
     delta = disc[:, ii, :, None, :] - disc[:, jj, None, :, :]  # (G, P, 3, 3, 2), from j to i
     dist2 = jnp.sum(delta**2, -1)
@@ -111,8 +124,14 @@ def car_contact(car: CarState, active, p: VehicleParams):
     # Equal masses: each car takes half the separation and half the impulse.
     sep = 0.5 * pen_pair[..., None] * n_pair
     imp = jnp.where(touching & (vn < 0), -0.5 * (1.0 + CAR_RESTITUTION) * vn, 0.0)[..., None] * n_pair
-    d_pos = jnp.zeros_like(car.pos).at[:, ii].add(sep).at[:, jj].add(-sep)
-    d_vel = jnp.zeros_like(vel).at[:, ii].add(imp).at[:, jj].add(-imp)
-    hit = jnp.zeros(active.shape, bool).at[:, ii].max(touching).at[:, jj].max(touching)
+    # Scatter the pair results back to cars with a static incidence matrix (+1 for car i, -1 for
+    # car j of each pair): a tiny dense contraction, much cheaper on a CPU than a scatter-add.
+    inc = np.zeros((n_cars, len(ii)), np.float32)
+    inc[ii, np.arange(len(ii))] = 1.0
+    inc[jj, np.arange(len(ii))] = -1.0
+    inc = jnp.asarray(inc)
+    d_pos = jnp.einsum("cp,gpk->gck", inc, sep)
+    d_vel = jnp.einsum("cp,gpk->gck", inc, imp)
+    hit = jnp.einsum("cp,gp->gc", jnp.abs(inc), touching.astype(jnp.float32)) > 0
     car = _set_world_velocity(car.replace(pos=car.pos + d_pos), vel + d_vel)
     return car, hit
