@@ -46,7 +46,6 @@ def _leaves(path):
     return load_file(str(path))
 
 
-@pytest.mark.timeout(300) if hasattr(pytest.mark, "timeout") else (lambda f: f)
 def test_resume_in_a_new_process_is_bit_exact(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
     _run_chunks(straight, 4, False)

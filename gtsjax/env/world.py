@@ -25,7 +25,8 @@ from flax import struct
 
 from gtsjax.contact import car_contact, footprint_corners, wall_contact
 from gtsjax.env.rewards import RewardParams, overtaking_reward
-from gtsjax.opponents.scripted import DriverParams, centre_line_driver_params, scripted_driver
+from gtsjax.opponents.ai import ai_driver
+from gtsjax.opponents.scripted import DriverParams, default_driver_params
 from gtsjax.sensors import lidar
 from gtsjax.sensors.observation import CURV_TIMES, OBS_DIM
 from gtsjax.track.geometry import Track, index_at, interp_at, pose_at, project, wrap_progress
@@ -128,7 +129,7 @@ class Env:
     n_opponents: int = 1
     substeps: int = 10
     lidar_window: int = 13  # boundary points each side searched by the lidar (2 m spacing -> 24 m)
-    driver: Callable = scripted_driver
+    driver: Callable = ai_driver
 
     @property
     def n_groups(self) -> int:
@@ -149,7 +150,7 @@ class Env:
             vehicle=audi_tt_cup() if vehicle is None else vehicle,
             reward=RewardParams.racing() if reward is None else reward,
             scenario=make_scenario(self.n_opponents, scenario),
-            driver=centre_line_driver_params(track) if driver is None else driver,
+            driver=default_driver_params(track) if driver is None else driver,
             max_steps=jnp.int32(max_steps),
         )
 
@@ -184,13 +185,26 @@ class Env:
         v_ego = jax.random.uniform(k_v, (G,), minval=sc.ego_speed[0], maxval=sc.ego_speed[1])
         pace = jax.random.uniform(k_p, (G, C), minval=sc.pace[0], maxval=sc.pace[1])
         pace = pace.at[:, 0].set(1.0)
-        v_opp = pace * interp_at(tr, params.driver.speed, s_all)
+        # Opponents start settled on their line: heading along the line (not the centre line),
+        # yaw rate and steer of its curvature, 85 % of the profile speed. Started mid-corner at
+        # the limit with zero yaw rate, a car would otherwise slide into the wall.
+        dp = params.driver
+        h = 0.5 * tr.ds
+        dalpha = (interp_at(tr, dp.line_offset, s_all + h) - interp_at(tr, dp.line_offset, s_all - h)) / (2 * h)
+        kap_c = interp_at(tr, tr.kappa, s_all)
+        yaw_opp = yaw + jnp.arctan2(dalpha, 1.0 - kap_c * d_opp)
+        kap_line = kap_c if dp.line_kappa is None else interp_at(tr, dp.line_kappa, s_all)
+        v_opp = 0.85 * pace * interp_at(tr, dp.speed, s_all)
         speed = v_opp.at[:, 0].set(v_ego)
+        is_opp = jnp.arange(C)[None, :] > 0
+        yaw = jnp.where(is_opp, yaw_opp, yaw)
         active = jnp.concatenate([jnp.ones((G, 1), bool),
                                   jnp.broadcast_to(jnp.arange(M) < sc.n_active, (G, M))], axis=1)
         # Inactive cars are parked far away so nothing can ever touch or see them.
         pos = jnp.where(active[..., None], pos, 1e6)
         car = CarState.at_rest(pos, yaw, speed)
+        car = car.replace(r=jnp.where(is_opp, speed * kap_line, 0.0),
+                          steer=jnp.where(is_opp, jnp.clip(vp.wheelbase * kap_line, -vp.max_steer, vp.max_steer), 0.0))
         z = jnp.zeros((G, C))
         inf = jnp.full((G, C), jnp.inf, jnp.float32)
         return WorldState(

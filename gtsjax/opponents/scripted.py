@@ -92,9 +92,7 @@ def scripted_driver(key, state, params):
 
 
 def default_driver_params(track, vehicle=None) -> DriverParams:
-    """The built-in AI's line and speed profile when available, else the centre line."""
-    try:
-        from gtsjax.opponents.ai import ai_driver_params
-    except ImportError:
-        return centre_line_driver_params(track)
-    return ai_driver_params(track, vehicle) if vehicle is not None else ai_driver_params(track)
+    """The built-in AI's racing line, QSS speed profile (at its default pace) and tables."""
+    from gtsjax.opponents.ai import ai_driver_params
+
+    return ai_driver_params(track, vehicle)

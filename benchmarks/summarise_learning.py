@@ -1,0 +1,38 @@
+"""Summarise learning runs: time to first completed lap, time to beat the AI, final laps."""
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+
+def summarise(root: Path, ai_lap: float | None):
+    rows = []
+    for run in sorted(p for p in root.iterdir() if p.is_dir()):
+        m = list(csv.DictReader(open(run / "metrics.csv")))
+        evals = [(float(r["elapsed_s"]), float(r["eval_lap_s"]), float(r["eval_wall_s"] or 0))
+                 for r in m if r.get("eval_lap_s")]
+        first = evals[0][0] if evals else None
+        beat = next((t for t, lap, wall in evals if ai_lap and lap < ai_lap and wall == 0.0), None)
+        beat_any = next((t for t, lap, wall in evals if ai_lap and lap < ai_lap), None)
+        ev = run.parent / f"{run.name}.eval.json"
+        final = json.loads(ev.read_text()) if ev.exists() else {}
+        rows.append({"run": run.name, "transitions": int(m[-1]["transitions"]) if m else 0,
+                     "train_s": float(m[-1]["elapsed_s"]) if m else 0,
+                     "time_to_first_lap_s": first, "time_to_beat_ai_clean_s": beat,
+                     "time_to_beat_ai_s": beat_any,
+                     "best_eval_lap_s": min((e[1] for e in evals), default=None),
+                     "final_lap_s": final.get("lap_time_s"),
+                     "final_wall_contact_per_lap_s": final.get("wall_contact_per_lap_s"),
+                     "ai_lap_time_s": final.get("ai_lap_time_s", ai_lap),
+                     "qss_lap_time_s": final.get("qss_lap_time_s")})
+    return rows
+
+
+if __name__ == "__main__":
+    root = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/learning")
+    ai = float(sys.argv[2]) if len(sys.argv) > 2 else None
+    if ai is None:
+        evs = [json.loads(p.read_text()) for p in root.glob("*.eval.json")]
+        ai = next((e.get("ai_lap_time_s") for e in evs if e.get("ai_lap_time_s")), None)
+    print(json.dumps(summarise(root, ai), indent=1))

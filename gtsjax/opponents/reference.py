@@ -1,0 +1,49 @@
+"""Reference lap times a learning result is compared with: the QSS lap (the car's physical limit
+on the racing line) and the built-in AI's flying lap at its default pace."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+
+import numpy as np
+
+from gtsjax.opponents.ai import ai_driver_params, drive_laps, qss_profile
+
+
+def _key(track) -> str:
+    h = hashlib.sha256()
+    for a in (track.xy, track.w_left, track.w_right):
+        h.update(np.asarray(a).tobytes())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=16)
+def _reference(key: str, track_holder) -> dict:
+    track = track_holder.track
+    _, _, prof = qss_profile(track)
+    run = drive_laps(track, ai_driver_params(track), laps=2)
+    laps = run["cars"][0]["lap_times_s"]
+    return {"qss_lap_time_s": round(float(prof.lap_time), 2),
+            "ai_lap_time_s": round(float(np.mean(laps)), 2) if laps else None,
+            "ai_wall_contact_s": run["cars"][0]["wall_contact_s"]}
+
+
+class _Holder:
+    """Hashable by the track's content hash so lru_cache works on tracks."""
+
+    def __init__(self, track, key):
+        self.track, self.key = track, key
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Holder) and other.key == self.key
+
+
+def reference_laps(track) -> dict:
+    """{'qss_lap_time_s', 'ai_lap_time_s' (mean of 2 flying laps at the default pace),
+    'ai_wall_contact_s'} for `track` (cached per track content)."""
+    k = _key(track)
+    return dict(_reference(k, _Holder(track, k)))
