@@ -244,23 +244,27 @@ class Env:
         dt = DT / self.substeps
         active = state.active
 
-        def sub(_, carry):
-            car, idx, wall_n, car_n = carry
-            new = substep(car, steer_cmd, w_cmd, vp, dt)
-            new = jax.tree_util.tree_map(
-                lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
-                new, car)
-            new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
-            hit_w = hit_w & active
-            if C > 1:
-                new, hit_c = car_contact(new, active, vp)
-            else:
-                hit_c = jnp.zeros_like(hit_w)
-            return new, idx, wall_n + hit_w, car_n + hit_c
+        def physics(car, idx, steer_cmd, w_cmd, active):
+            """All physics substeps: car model, wall contact, car contact (arrays (G, C, ...))."""
 
-        zero_n = jnp.zeros((G, C), jnp.int32)
-        car, idx, wall_n, car_n = jax.lax.fori_loop(
-            0, self.substeps, sub, (state.car, state.idx, zero_n, zero_n))
+            def sub(_, carry):
+                car, idx, wall_n, car_n = carry
+                new = substep(car, steer_cmd, w_cmd, vp, dt)
+                new = jax.tree_util.tree_map(
+                    lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
+                    new, car)
+                new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
+                hit_w = hit_w & active
+                if C > 1:
+                    new, hit_c = car_contact(new, active, vp)
+                else:
+                    hit_c = jnp.zeros_like(hit_w)
+                return new, idx, wall_n + hit_w, car_n + hit_c
+
+            zero_n = jnp.zeros(idx.shape, jnp.int32)
+            return jax.lax.fori_loop(0, self.substeps, sub, (car, idx, zero_n, zero_n))
+
+        car, idx, wall_n, car_n = physics(state.car, state.idx, steer_cmd, w_cmd, active)
         s_new, _, idx = project(tr, car.pos, idx, window=2)
         ds = wrap_progress(s_new - state.s, tr.length) * active
         rho_w = (wall_n > 0).astype(jnp.float32)
