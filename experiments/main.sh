@@ -10,9 +10,8 @@ fi
 python -m pip install -q --upgrade pip >/dev/null
 python -m pip install -q -e .
 OUT=${OUT:-runs/main}
-if python -c "import gtsjax.rl.train" 2>/dev/null; then
-  gtsjax train --preset cpu --track expressway --out "$OUT" "$@"
-  gtsjax eval "$OUT" --json
-else
-  gtsjax demo --track expressway
-fi
+MINUTES=${MINUTES:-30}
+# Stage-1 SAC (racing reward, no opponents) with the CPU preset for $MINUTES minutes of training,
+# then the evaluation: best flying lap against the built-in AI and the QSS lap.
+gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" "$@"
+gtsjax eval "$OUT" --json

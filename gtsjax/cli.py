@@ -54,7 +54,8 @@ def cmd_bench(args):
         from gtsjax.rl.bench import bench_replay_insert, bench_sac
 
         rows = bench_sac()
-        rows.append(bench_replay_insert())
+        rows.append({"impl": "replay_insert", "capacity": 1_000_000, "rows": 80,
+                     "ms_per_insert": round(float(bench_replay_insert()), 4)})
     elif args.what == "fuzz":
         from gtsjax.bench.fuzz import fuzz
 
