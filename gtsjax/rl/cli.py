@@ -28,6 +28,9 @@ def register(sub):
     e.add_argument("--track", default=None, help="defaults to the track it was trained on")
     e.add_argument("--track-file", default=None)
     e.add_argument("--cars", type=int, default=4)
+    e.add_argument("--scenario", choices=["time-trial", "A", "B"], default="time-trial",
+                   help="A/B: five AI cars ahead, 50/200 m apart (the paper's overtaking metrics)")
+    e.add_argument("--runs", type=int, default=10, help="A/B: repetitions (paper: 10)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(fn=cmd_eval)
 
@@ -91,6 +94,34 @@ def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
     return res
 
 
+def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> dict:
+    """Settings A/B: `runs` repetitions from different starts; the paper's four metrics."""
+    import numpy as np
+
+    from gtsjax.env import Env
+    from gtsjax.evaluation import overtaking
+    from gtsjax.rl.policy import load_policy
+    from gtsjax.track import get_track
+
+    apply, pparams, meta = load_policy(run_dir)
+    track = get_track(track or meta.get("track", "expressway"))
+    env = Env.for_track(track, n_sims=1, n_egos=runs, n_opponents=5)
+    params = env.default_params(track, scenario=scenario, max_steps=100000)
+    params = params.replace(scenario=params.scenario.replace(ego_speed=params.scenario.ego_speed * 0 + 20.0))
+    res = overtaking(apply, pparams, params, env, steps=3000)
+    done = [r for r in res["runs"] if r["travel_time_s"] is not None]
+    summary = {"scenario": scenario, "runs": runs, "all_five_passed": len(done),
+               "median_travel_time_s": float(np.median([r["travel_time_s"] for r in done])) if done else None,
+               "median_travel_distance_m": float(np.median([r["travel_distance_m"] for r in done])) if done else None,
+               "median_car_contact_s": float(np.median([r["car_contact_s"] for r in res["runs"]])),
+               "median_wall_contact_s": float(np.median([r["wall_contact_s"] for r in res["runs"]]))}
+    return {"summary": summary, **res}
+
+
 def cmd_eval(args):
+    if args.scenario != "time-trial":
+        res = evaluate_overtaking(args.dir, args.scenario, args.runs, args.track_file or args.track)
+        print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+        return
     res = evaluate_dir(args.dir, args.track_file or args.track, args.cars)
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))

@@ -1,0 +1,39 @@
+"""Learning curves from run directories' metrics.csv: reward and evaluated lap time against
+transitions; a dashed line marks each curriculum stage switch."""
+
+import argparse
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--out", default="learning_curves.png")
+    a = ap.parse_args()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for run in a.runs:
+        rows = list(csv.DictReader(open(Path(run) / "metrics.csv")))
+        x = [int(r["transitions"]) for r in rows]
+        ax1.plot(x, [float(r["reward"]) for r in rows], label=Path(run).name)
+        ev = [(int(r["transitions"]), float(r["eval_lap_s"])) for r in rows if r["eval_lap_s"]]
+        if ev:
+            ax2.plot(*zip(*ev), "o-", label=Path(run).name)
+        for i in range(1, len(rows)):
+            if rows[i]["stage"] != rows[i - 1]["stage"]:
+                ax1.axvline(x[i], ls="--", c="r", lw=0.8)
+    ax1.set(xlabel="transitions", ylabel="mean reward / step")
+    ax2.set(xlabel="transitions", ylabel="evaluated flying lap (s)")
+    ax1.legend(), ax2.legend()
+    fig.tight_layout()
+    fig.savefig(a.out, dpi=120)
+    print(a.out)
+
+
+if __name__ == "__main__":
+    main()
