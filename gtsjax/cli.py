@@ -16,7 +16,7 @@ class UserError(Exception):
 
 
 def _known_errors():
-    errs = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
+    errs = [UserError, OSError]  # OSError: missing / unreadable / not-a-directory paths
     from gtsjax.track.geometry import TrackError
 
     errs.append(TrackError)

@@ -155,3 +155,28 @@ def test_normalizer_zscores_features_and_minmax_scales_lidar(small):
     np.testing.assert_allclose(z[:, 7:79], np.asarray(obs[:, 7:79]) / 20.0, rtol=1e-6)
     # v_z is constant 0: std falls back to 1, no division by zero.
     assert float(norm.std[2]) == 1.0 and np.allclose(z[:, 2], 0.0)
+
+
+def test_jittering_over_the_line_never_records_a_short_lap(stadium):
+    from gtsjax.track import pose_at, project_global
+
+    env = Env.for_track(stadium, n_sims=1, n_egos=1, n_opponents=0)
+    params = env.default_params(stadium)
+    state, _ = env.reset(jax.random.key(0), params)
+    step = jax.jit(env.step)
+    L = float(stadium.length)
+
+    def place(st, s):
+        pos, yaw = pose_at(stadium, jnp.array([[s]]), jnp.zeros((1, 1)))
+        ss, _, idx = project_global(stadium, pos)
+        return st.replace(car=st.car.replace(pos=pos, yaw=yaw, vx=jnp.full((1, 1), 10.0),
+                                             vy=jnp.zeros((1, 1)), r=jnp.zeros((1, 1))),
+                          s=ss, idx=idx)
+
+    act = jnp.array([[0.0, 0.0]])
+    for _ in range(3):  # cross forward, teleport back before the line, cross again
+        state = place(state, L - 0.5)
+        state, *_rest, info = step(jax.random.key(1), state, act, params)
+        assert not np.isfinite(float(info["lap_time"][0]))
+    assert bool(state.crossed[0, 0])
+    assert not np.isfinite(float(state.best_lap[0, 0]))

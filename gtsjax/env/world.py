@@ -93,8 +93,12 @@ class WorldState:
     progress since reset, m; active: car takes part; pace, lat_offset: driver parameters.
     prev_steer: (G,) the ego's previous steering command; t: (G,) step in episode.
     rho_w, rho_c: contact flags of the last step; wall_time, car_time: contact durations this
-    episode, s. laps: line crossings since reset (forward minus backward); lap_clock: time since
-    the last forward crossing; last_lap, best_lap: flying-lap times (inf until one is completed).
+    episode, s. laps: line crossings since reset (forward minus backward); lap_clock, lap_dist,
+    lap_wall: time, centre-line distance and wall-contact time since the current lap started;
+    last_lap, best_lap: flying-lap times (inf until one is completed); last_lap_wall: wall-contact
+    time during the last completed lap. A lap starts at the first forward crossing of s = 0 and
+    ends at a forward crossing after at least 90 % of a lap of progress, so a car that jitters
+    back and forth over the line never records a short "lap".
     """
 
     car: CarState
@@ -112,9 +116,12 @@ class WorldState:
     car_time: jax.Array
     laps: jax.Array
     lap_clock: jax.Array
+    lap_dist: jax.Array
+    lap_wall: jax.Array
     crossed: jax.Array
     last_lap: jax.Array
     best_lap: jax.Array
+    last_lap_wall: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,7 +218,8 @@ class Env:
             car=car, idx=index_at(tr, s_all), s=s_all, progress=z, active=active, pace=pace,
             lat_offset=lat_off, prev_steer=jnp.zeros(G), t=jnp.zeros(G, jnp.int32),
             rho_w=z, rho_c=z, wall_time=z, car_time=z, laps=jnp.zeros((G, C), jnp.int32),
-            lap_clock=z, crossed=jnp.zeros((G, C), bool), last_lap=inf, best_lap=inf)
+            lap_clock=z, lap_dist=z, lap_wall=z, crossed=jnp.zeros((G, C), bool), last_lap=inf,
+            best_lap=inf, last_lap_wall=z)
 
     # ------------------------------------------------------------------ step
     def step(self, key, state: WorldState, action, params: EnvParams):
@@ -253,7 +261,12 @@ class Env:
                 new = jax.tree_util.tree_map(
                     lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
                     new, car)
-                new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
+                fixed, idx_w, _, _, hit_w = wall_contact(tr, new, idx, vp)
+                # Parked (inactive) cars are left untouched.
+                new = jax.tree_util.tree_map(
+                    lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
+                    fixed, new)
+                idx = jnp.where(active, idx_w, idx)
                 hit_w = hit_w & active
                 if C > 1:
                     new, hit_c = car_contact(new, active, vp)
@@ -270,24 +283,32 @@ class Env:
         rho_w = (wall_n > 0).astype(jnp.float32)
         rho_c = (car_n > 0).astype(jnp.float32)
 
-        # Laps: a forward crossing of s = 0 ends a lap; the first one starts the flying lap.
+        # Laps: the first forward crossing of s = 0 starts the flying lap; a later forward crossing
+        # after >= 90 % of a lap of progress ends it (and starts the next).
         fwd_cross = (ds > 0) & (s_new < state.s)
         bwd_cross = (ds < 0) & (s_new > state.s)
+        lap_dist = state.lap_dist + ds
+        full = lap_dist >= 0.9 * tr.length
+        new_lap = fwd_cross & (~state.crossed | full)
+        done_lap = fwd_cross & state.crossed & full
         # Time of the crossing inside the step, by linear interpolation of progress.
         frac = jnp.where(fwd_cross, (tr.length - state.s) / jnp.maximum(ds, 1e-6), 1.0)
         lap_time = state.lap_clock + frac * DT
-        done_lap = fwd_cross & state.crossed
+        wall_step = wall_n * dt * active
+        lap_wall = state.lap_wall + wall_step
         last_lap = jnp.where(done_lap, lap_time, state.last_lap)
         best_lap = jnp.where(done_lap, jnp.minimum(state.best_lap, lap_time), state.best_lap)
-        lap_clock = jnp.where(fwd_cross, (1.0 - frac) * DT, state.lap_clock + DT)
+        lap_clock = jnp.where(new_lap, (1.0 - frac) * DT, state.lap_clock + DT)
 
         new_state = state.replace(
             car=car, idx=idx, s=s_new, progress=state.progress + ds,
             prev_steer=ego_cmd[:, 0], t=state.t + 1, rho_w=rho_w, rho_c=rho_c,
-            wall_time=state.wall_time + wall_n * dt, car_time=state.car_time + car_n * dt,
+            wall_time=state.wall_time + wall_step, car_time=state.car_time + car_n * dt * active,
             laps=state.laps + fwd_cross.astype(jnp.int32) - bwd_cross.astype(jnp.int32),
-            lap_clock=lap_clock, crossed=state.crossed | fwd_cross, last_lap=last_lap,
-            best_lap=best_lap)
+            lap_clock=lap_clock, lap_dist=jnp.where(new_lap, s_new, lap_dist),
+            lap_wall=jnp.where(new_lap, 0.0, lap_wall), crossed=state.crossed | new_lap,
+            last_lap=last_lap, best_lap=best_lap,
+            last_lap_wall=jnp.where(done_lap, lap_wall, state.last_lap_wall))
 
         # Body-frame acceleration of the ego over the step.
         acc_w = (car.world_velocity()[:, 0] - vel0[:, 0]) / DT
@@ -314,6 +335,7 @@ class Env:
             "wall_time": new_state.wall_time[:, 0],
             "car_time": new_state.car_time[:, 0],
             "lap_time": jnp.where(done_lap[:, 0], lap_time[:, 0], jnp.nan),
+            "lap_wall_time": jnp.where(done_lap[:, 0], lap_wall[:, 0], jnp.nan),
             "episode_progress": new_state.progress[:, 0],
         }
 

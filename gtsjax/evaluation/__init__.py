@@ -30,7 +30,7 @@ def _runner(env: Env, policy_apply, steps: int):
             st, obs = carry
             st, obs, rew, term, trunc, info = env.step(k, st, policy_apply(pparams, obs), params)
             return (st, obs), (info["lap_time"], info["rho_w"], info["rho_c"], info["speed"],
-                               st.s, st.progress)
+                               st.s, st.progress, info["lap_wall_time"])
 
         @jax.jit
         def run(key, pparams, params):
@@ -51,7 +51,9 @@ def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps:
     `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env actions. Cars start at rest on the centre
     line at `n_cars` random points. Returns lap_time_s (best flying lap, None if none),
     avg_speed_kmh (over that lap), completed_laps (flying laps, all cars), wall_contact_s (mean
-    per car over the run), wall_contact_per_lap_s, lap_times_s (all flying laps).
+    per car over the run), wall_contact_per_lap_s (summed over completed flying laps / laps),
+    best_lap_wall_contact_s (wall contact during the best lap), best_clean_lap_s (best flying lap
+    with no wall contact, None if none), lap_times_s (all flying laps).
     """
     kw = {} if driver is None else {"driver": driver}
     env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, **kw)
@@ -62,19 +64,24 @@ def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps:
                             scenario=params.scenario.replace(ego_speed=jnp.array([0.0, 0.0]),
                                                              ego_lateral=jnp.float32(0.0)))
     key = jax.random.key(12345) if key is None else key
-    st, (lap_t, rho_w, _, speed, _, _) = _runner(env, policy_apply, steps)(key, pparams, params)
-    lap_t = np.asarray(lap_t)
-    laps_all = lap_t[np.isfinite(lap_t)]
+    st, (lap_t, rho_w, _, speed, _, _, lap_w) = _runner(env, policy_apply, steps)(key, pparams, params)
+    lap_t, lap_w = np.asarray(lap_t), np.asarray(lap_w)
+    done = np.isfinite(lap_t)
+    laps_all, walls = lap_t[done], lap_w[done]
     wall_s = np.asarray(st.wall_time[:, 0])
     n_laps = int(laps_all.size)
-    best = float(laps_all.min()) if n_laps else float("nan")
+    best_i = int(np.argmin(laps_all)) if n_laps else None
+    clean = laps_all[walls == 0.0]
     return {
-        "lap_time_s": round(best, 2) if n_laps else None,
-        "avg_speed_kmh": round(3.6 * float(track.length) / best, 1) if n_laps else None,
+        "lap_time_s": round(float(laps_all[best_i]), 2) if n_laps else None,
+        "avg_speed_kmh": round(3.6 * float(track.length) / float(laps_all[best_i]), 1) if n_laps else None,
         "completed_laps": n_laps,
         "lap_times_s": [round(float(x), 2) for x in np.sort(laps_all)],
+        "best_lap_wall_contact_s": round(float(walls[best_i]), 2) if n_laps else None,
+        "best_clean_lap_s": round(float(clean.min()), 2) if clean.size else None,
+        "clean_laps": int(clean.size),
         "wall_contact_s": round(float(wall_s.mean()), 2),
-        "wall_contact_per_lap_s": round(float(wall_s.sum()) / max(n_laps, 1), 2),
+        "wall_contact_per_lap_s": round(float(walls.sum()) / n_laps, 2) if n_laps else None,
         "eval_steps": steps,
         "mean_speed_kmh": round(3.6 * float(np.asarray(speed).mean()), 1),
     }
@@ -84,7 +91,7 @@ def overtaking(policy_apply, pparams, params, env: Env, steps: int = 1500, key=N
     """The paper's four metrics for settings A/B: ego travel time and distance until it leads every
     opponent (None if it never does), total car-contact and wall-contact time."""
     key = jax.random.key(777) if key is None else key
-    st, (_, rho_w, rho_c, _, s, progress) = _runner(env, policy_apply, steps)(key, pparams, params)
+    st, (_, rho_w, rho_c, _, s, progress, _) = _runner(env, policy_apply, steps)(key, pparams, params)
     s = np.asarray(s)  # (T, G, C)
     prog = np.asarray(progress)
     # Ego ahead of opponent j when the ego's progress exceeds the opponent's start gap plus its

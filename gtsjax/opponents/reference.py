@@ -11,7 +11,8 @@ import numpy as np
 from gtsjax.opponents.ai import ai_driver_params, drive_laps, qss_profile
 
 
-def _key(track) -> str:
+def track_hash(track) -> str:
+    """SHA-256 of the track's geometry (centre line and widths)."""
     h = hashlib.sha256()
     for a in (track.xy, track.w_left, track.w_right):
         h.update(np.asarray(a).tobytes())
@@ -45,5 +46,5 @@ class _Holder:
 def reference_laps(track) -> dict:
     """{'qss_lap_time_s', 'ai_lap_time_s' (mean of 2 flying laps at the default pace),
     'ai_wall_contact_s'} for `track` (cached per track content)."""
-    k = _key(track)
+    k = track_hash(track)
     return dict(_reference(k, _Holder(track, k)))

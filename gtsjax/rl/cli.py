@@ -11,8 +11,7 @@ def register(sub):
     t = sub.add_parser("train", help="train SAC/TD3 (presets: cpu, paper, smoke)")
     t.add_argument("--preset", choices=["cpu", "paper", "smoke"], default="cpu")
     t.add_argument("--algo", choices=["sac", "td3"], default=None, help="override the preset's algorithm")
-    t.add_argument("--track", default="expressway")
-    t.add_argument("--track-file", default=None)
+    _track_args(t, "expressway")
     t.add_argument("--out", required=True, help="run directory")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.safetensors")
     t.add_argument("--seed", type=int, default=None)
@@ -25,14 +24,29 @@ def register(sub):
 
     e = sub.add_parser("eval", help="evaluate a trained policy: best flying lap")
     e.add_argument("dir", help="run directory (or a policy.safetensors file)")
-    e.add_argument("--track", default=None, help="defaults to the track it was trained on")
-    e.add_argument("--track-file", default=None)
+    _track_args(e, None)
     e.add_argument("--cars", type=int, default=4)
     e.add_argument("--scenario", choices=["time-trial", "A", "B"], default="time-trial",
                    help="A/B: five AI cars ahead, 50/200 m apart (the paper's overtaking metrics)")
     e.add_argument("--runs", type=int, default=10, help="A/B: repetitions (paper: 10)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(fn=cmd_eval)
+
+
+def _track_args(p, default):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--track", default=default,
+                   help="track name ('expressway', 'procedural:SEED'); eval: defaults to the training track")
+    g.add_argument("--track-file", default=None, help="TUMFTM CSV file")
+
+
+def _positive(args, *names):
+    from gtsjax.cli import UserError
+
+    for n in names:
+        v = getattr(args, n)
+        if v is not None and v <= 0:
+            raise UserError(f"--{n.replace('_', '-')} must be > 0, got {v}")
 
 
 def _cfg(args):
@@ -56,8 +70,10 @@ def cmd_train(args):
     from gtsjax.rl.loop import train
     from gtsjax.track import get_track
 
+    _positive(args, "total_steps", "minutes")
     cfg = _cfg(args)
-    track = get_track(args.track_file or args.track)
+    spec = args.track_file or args.track
+    track = get_track(spec)
     stages = None
     third = cfg.total_steps // 3
     if args.curriculum == "standard":
@@ -66,7 +82,7 @@ def cmd_train(args):
         stages = paper_curriculum(cfg.total_steps // 2, cfg.total_steps - cfg.total_steps // 2, agent=1)
     elif args.curriculum in ("agent2", "agent3"):
         stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
-    summary = train(cfg, track, args.out, stages=stages, resume=args.resume,
+    summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
     print(json.dumps(summary))
@@ -83,19 +99,21 @@ def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
     res["track"] = track.name
     res["transitions"] = meta.get("transitions")
     res["trained_s"] = round(float(meta.get("elapsed_s", 0.0)), 1)
-    try:
-        from gtsjax.opponents import reference_laps
+    from gtsjax.opponents import reference_laps
 
+    try:
         ref = reference_laps(track)
-        res["ai_lap_time_s"] = ref.get("ai_lap_time_s")
-        res["qss_lap_time_s"] = ref.get("qss_lap_time_s")
-    except ImportError:
-        pass
+    except Exception as e:  # noqa: BLE001 - the policy's result must not be lost to a reference failure
+        res["reference_error"] = f"{type(e).__name__}: {e}"
+        return res
+    res["ai_lap_time_s"] = ref.get("ai_lap_time_s")
+    res["qss_lap_time_s"] = ref.get("qss_lap_time_s")
     return res
 
 
 def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> dict:
     """Settings A/B: `runs` repetitions from different starts; the paper's four metrics."""
+    import jax.numpy as jnp
     import numpy as np
 
     from gtsjax.env import Env
@@ -107,7 +125,7 @@ def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> d
     track = get_track(track or meta.get("track", "expressway"))
     env = Env.for_track(track, n_sims=1, n_egos=runs, n_opponents=5)
     params = env.default_params(track, scenario=scenario, max_steps=100000)
-    params = params.replace(scenario=params.scenario.replace(ego_speed=params.scenario.ego_speed * 0 + 20.0))
+    params = params.replace(scenario=params.scenario.replace(ego_speed=jnp.full(2, 20.0, jnp.float32)))
     res = overtaking(apply, pparams, params, env, steps=3000)
     done = [r for r in res["runs"] if r["travel_time_s"] is not None]
     summary = {"scenario": scenario, "runs": runs, "all_five_passed": len(done),
@@ -119,6 +137,7 @@ def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> d
 
 
 def cmd_eval(args):
+    _positive(args, "cars", "runs")
     if args.scenario != "time-trial":
         res = evaluate_overtaking(args.dir, args.scenario, args.runs, args.track_file or args.track)
         print(json.dumps(res) if args.json else json.dumps(res, indent=2))

@@ -15,6 +15,7 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -50,8 +51,15 @@ def _stage_at(stages, transitions):
     return len(stages) - 1
 
 
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
-          max_chunks: int | None = None, log=print, time_limit_s: float | None = None) -> dict:
+          max_chunks: int | None = None, log=print, time_limit_s: float | None = None,
+          track_spec: str | None = None) -> dict:
     """Train per `stages` (default: one racing stage of cfg.total_steps) and return a summary.
 
     `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
@@ -64,7 +72,10 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     env = make_env(cfg, track)
     trainer = Trainer(cfg, env)
     ckpt_path = out / CKPT
-    meta = {"config": _jsonable(cfg), "track": track.name, "stages": _jsonable(stages),
+    from gtsjax.opponents.reference import track_hash
+
+    meta = {"config": _jsonable(cfg), "track": track_spec or track.name,
+            "track_hash": track_hash(track), "stages": _jsonable(stages),
             "algo": cfg.algo, "hidden": list(cfg.hidden),
             "action_scale": list(cfg.learner_config().action_scale)}
     from gtsjax.opponents.scripted import default_driver_params
@@ -72,22 +83,29 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     driver_params = default_driver_params(track)
 
     def params_for(i):
-        return stage_params(env, track, stages[i], driver_params)
+        return stage_params(env, track, stages[i], driver_params, max_steps=cfg.episode_steps)
 
-    if resume and ckpt_path.exists():
+    summary = {"first_lap_s": None, "best_eval_lap_s": None, "time_to_first_lap_s": None,
+               "best_clean_lap_s": None, "time_to_first_clean_lap_s": None}
+    if resume and not ckpt_path.exists():
+        raise checkpoint.CheckpointError(f"{ckpt_path}: --resume given but there is no checkpoint")
+    if resume:
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
         ts = checkpoint.restore(ckpt_path, template)
         prev = checkpoint.read_metadata(ckpt_path)
-        if prev.get("config") != meta["config"]:
-            raise checkpoint.CheckpointError(f"{ckpt_path}: saved with a different config; "
-                                             "use a new --out directory or the same options")
+        for field in ("config", "track_hash", "stages"):
+            if prev.get(field) != meta[field]:
+                raise checkpoint.CheckpointError(
+                    f"{ckpt_path}: saved with a different {field.replace('_', ' ')}; use a new "
+                    "--out directory or the same options")
         log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
+        summary.update(prev.get("summary", {}))
     else:
         ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
         elapsed0 = 0.0
-    (out / "config.json").write_text(json.dumps(meta, indent=2))
+    _atomic_write_text(out / "config.json", json.dumps(meta, indent=2))
 
     from tensorboardX import SummaryWriter
 
@@ -96,7 +114,15 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     new_csv = not csv_path.exists() or not resume
     fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
               "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss",
-              "eval_lap_s", "eval_wall_s"]
+              "skipped_updates", "eval_lap_s", "eval_wall_s", "eval_clean_lap_s"]
+    if not new_csv:
+        # Rows written after the checkpoint was saved are re-run now: drop them (no duplicates).
+        with open(csv_path, newline="") as f:
+            kept = [r for r in csv.DictReader(f) if int(r["chunk"]) <= int(ts.chunk)]
+        with open(csv_path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows({k: r.get(k) for k in fields} for r in kept)
     csv_f = open(csv_path, "w" if new_csv else "a", newline="")
     writer = csv.DictWriter(csv_f, fieldnames=fields)
     if new_csv:
@@ -107,7 +133,6 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     n_chunks_total = math.ceil(total / per_chunk)
     stage_i = _stage_at(stages, int(ts.transitions))
     params = params_for(stage_i)
-    summary = {"first_lap_s": None, "best_eval_lap_s": None, "time_to_first_lap_s": None}
     last_eval = {}
     elapsed = elapsed0
     t_start = time.perf_counter()
@@ -123,26 +148,35 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                 ts = ts.replace(learner=trainer.reset_exploration(ts.learner, ts.key))
                 log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
             t0 = time.perf_counter()
+            upd0 = int(ts.learner.step)
             ts, m = trainer.run_chunk(ts, params)
             m = {k: float(v) for k, v in m.items()}
+            m["skipped_updates"] = int(ts.learner.n_skipped_updates)
             dt = time.perf_counter() - t0
             elapsed = elapsed0 + time.perf_counter() - t_start
             chunks_run += 1
             row = {"chunk": int(ts.chunk), "stage": stages[stage_i].name,
                    "transitions": int(ts.transitions), "elapsed_s": round(elapsed, 1),
                    "env_steps_per_s": round(per_chunk / dt, 1),
-                   "updates_per_s": round(cfg.chunk_steps * cfg.updates_per_step / dt, 1), **m}
+                   "updates_per_s": round((int(ts.learner.step) - upd0) / dt, 1), **m}
             if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
                 last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2)
                 row["eval_lap_s"] = last_eval["lap_time_s"]
-                row["eval_wall_s"] = last_eval["wall_contact_per_lap_s"]
+                row["eval_wall_s"] = last_eval["best_lap_wall_contact_s"]
+                row["eval_clean_lap_s"] = last_eval["best_clean_lap_s"]
+                clean = last_eval["best_clean_lap_s"]
+                if clean is not None:
+                    if summary["time_to_first_clean_lap_s"] is None:
+                        summary["time_to_first_clean_lap_s"] = round(elapsed, 1)
+                    b = summary["best_clean_lap_s"]
+                    summary["best_clean_lap_s"] = clean if b is None else min(b, clean)
                 if last_eval["lap_time_s"] is not None:
                     if summary["time_to_first_lap_s"] is None:
                         summary["time_to_first_lap_s"] = round(elapsed, 1)
                         summary["first_lap_s"] = last_eval["lap_time_s"]
                     b = summary["best_eval_lap_s"]
                     summary["best_eval_lap_s"] = last_eval["lap_time_s"] if b is None else min(b, last_eval["lap_time_s"])
-                (out / "eval.json").write_text(json.dumps(last_eval, indent=2))
+                _atomic_write_text(out / "eval.json", json.dumps(last_eval, indent=2))
             writer.writerow({k: row.get(k) for k in fields})
             csv_f.flush()
             for k, v in row.items():
@@ -154,7 +188,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
                 time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
             if done or stop or int(ts.chunk) % save_every == 0:
-                _save(out, ts, meta, elapsed)
+                _save(out, ts, dict(meta, summary=summary), elapsed)
             if stop:
                 break
     finally:

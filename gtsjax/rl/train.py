@@ -23,7 +23,7 @@ from gtsjax.replay import buffer as rb
 from gtsjax.rl import networks as nets
 from gtsjax.rl.sac import SACConfig, sac_act, sac_init, sac_update_unjitted
 from gtsjax.rl.td3 import TD3Config, td3_act, td3_init
-from gtsjax.rl.td3 import _td3_update as td3_update_unjitted
+from gtsjax.rl.td3 import td3_update_unjitted
 from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
 
 
@@ -221,6 +221,16 @@ class Trainer:
         }
         return ts, metrics
 
+    def reset_exploration(self, learner, key_data):
+        """Curriculum switch: SAC's temperature and log-std head re-initialised; TD3 unchanged
+        (its exploration noise is a fixed hyper-parameter)."""
+        if self.cfg.algo != "sac":
+            return learner
+        from gtsjax.rl.sac import reset_exploration
+
+        key = jax.random.fold_in(jax.random.wrap_key_data(key_data), 17)
+        return reset_exploration(learner, self.lcfg, key)
+
     # ------------------------------------------------------------------ policy
     def policy_fn(self):
         """(actor_params, norm, obs) -> env action, deterministic."""
@@ -232,16 +242,3 @@ class Trainer:
 
         return pol
 
-
-def _reset_exploration(self, learner, key_data):
-    """Curriculum switch: SAC's temperature and log-std head re-initialised; TD3 unchanged
-    (its exploration noise is a fixed hyper-parameter)."""
-    if self.cfg.algo != "sac":
-        return learner
-    from gtsjax.rl.sac import reset_exploration
-
-    key = jax.random.fold_in(jax.random.wrap_key_data(key_data), 17)
-    return reset_exploration(learner, self.lcfg, key)
-
-
-Trainer.reset_exploration = _reset_exploration
