@@ -24,6 +24,10 @@ def summarise(root: Path, ai_lap: float | None):
                      "best_eval_lap_s": min((e[1] for e in evals), default=None),
                      "final_lap_s": final.get("lap_time_s"),
                      "final_wall_contact_per_lap_s": final.get("wall_contact_per_lap_s"),
+                     "final_best_lap_wall_contact_s": final.get("best_lap_wall_contact_s"),
+                     "final_best_clean_lap_s": final.get("best_clean_lap_s"),
+                     "final_clean_laps": final.get("clean_laps"),
+                     "final_completed_laps": final.get("completed_laps"),
                      "ai_lap_time_s": final.get("ai_lap_time_s", ai_lap),
                      "qss_lap_time_s": final.get("qss_lap_time_s")})
     return rows
