@@ -75,12 +75,6 @@ def cmd_figures(args):
     print(json.dumps({"model": published_figures(), "published": PUBLISHED}, indent=None if args.json else 2))
 
 
-def cmd_demo(args):
-    from gtsjax.bench.demo import demo
-
-    print(json.dumps(demo(_load_track(args), laps=args.laps)))
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gtsjax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -99,32 +93,22 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", action="store_true")
     f.set_defaults(fn=cmd_figures)
 
-    d = sub.add_parser("demo", help="a scripted driver's laps and the simulator benchmark")
-    d.add_argument("--laps", type=int, default=1)
-    _add_track_args(d)
-    d.set_defaults(fn=cmd_demo)
 
-    for extra in _EXTRA_COMMANDS:
-        extra(sub)
+    for register in _register_commands():
+        register(sub)
     return ap
 
 
-# Later modules register further sub-commands here (train, eval, lap, record, replay).
-_EXTRA_COMMANDS: list = []
+def _register_commands():
+    """Each concept's module adds its own sub-commands (train/eval, lap/raceline, record/replay)."""
+    from gtsjax.logging import cli as logging_cli
+    from gtsjax.opponents import cli as opponents_cli
+    from gtsjax.rl import cli as rl_cli
 
-
-def _register_optional():
-    import importlib
-    import importlib.util
-
-    for mod in ("gtsjax.opponents.cli", "gtsjax.rl.cli", "gtsjax.logging.cli"):
-        if importlib.util.find_spec(mod) is not None and not any(
-                getattr(r, "__module__", None) == mod for r in _EXTRA_COMMANDS):
-            _EXTRA_COMMANDS.append(importlib.import_module(mod).register)
+    return [opponents_cli.register, rl_cli.register, logging_cli.register]
 
 
 def main(argv=None) -> int:
-    _register_optional()
     ap = build_parser()
     args = ap.parse_args(argv)
     try:

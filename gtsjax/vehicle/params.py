@@ -49,7 +49,7 @@ class VehicleParams:
     steer_tau: float = 0.1  # s first-order steering lag (notes)
     steer_rate: float = 2.0  # rad/s steering rate limit at the wheel, assumed
     v_blend: float = 3.0  # m/s centre of the kinematic/dynamic blend (notes)
-    v_blend_width: float = 1.0  # m/s width of the tanh blend
+    v_blend_width: float = 1.0  # m/s: the smoothstep blend runs from v_blend - 2 w to v_blend + 2 w
     v_max: float = 120.0  # m/s hard safety envelope (far above top speed)
 
     @property
