@@ -327,6 +327,7 @@ class Env:
         info = {
             "final_obs": obs,
             "n_nonfinite_actions": n_bad,
+            "commands": jnp.stack([steer_cmd, w_cmd], -1),  # (G, C, 2) as applied, all cars
             "progress": ds[:, 0],
             "speed": speed,
             "rho_w": rho_w[:, 0],

@@ -201,29 +201,15 @@ def _frame(state, obs, cmd, action, reward):
 @functools.lru_cache(maxsize=32)
 def make_chunk_fn(env, ego: Callable, chunk: int):
     """jit(params, state, obs, key_ep, t0) -> (state, obs, frames (chunk, G, ...))."""
-    G, C = env.n_groups, env.n_cars
+    G = env.n_groups
 
     def run(params, state, obs, key_ep, t0):
-        vp = params.vehicle
-
         def body(carry, t):
             st, ob = carry
             k_act, k_step = jax.random.split(jax.random.fold_in(key_ep, t))
             a = jnp.asarray(ego(k_act, st, ob, params), jnp.float32).reshape(G, 2)
-            # The commands exactly as env.step applies them (same key split, same clipping).
-            k_drv, _ = jax.random.split(k_step)
-            af = jnp.where(jnp.isfinite(a), a, 0.0)
-            e_cmd = jnp.stack([jnp.clip(af[:, 0], -vp.max_steer, vp.max_steer),
-                               jnp.clip(af[:, 1], -1.0, 1.0)], -1)[:, None]
-            if C > 1:
-                o = env.driver(k_drv, st, params)[:, 1:]
-                o = jnp.where(jnp.isfinite(o), o, 0.0)
-                o = jnp.stack([jnp.clip(o[..., 0], -vp.max_steer, vp.max_steer),
-                               jnp.clip(o[..., 1], -1.0, 1.0)], -1)
-                cmd = jnp.concatenate([e_cmd, o], axis=1)
-            else:
-                cmd = e_cmd
-            st2, ob2, rew, _, _, _ = env.step(k_step, st, a, params)
+            st2, ob2, rew, _, _, info = env.step(k_step, st, a, params)
+            cmd = info["commands"]  # exactly what the step applied (sanitised, clipped)
             return (st2, ob2), _frame(st2, ob2, cmd, a, rew)
 
         (state, obs), frames = jax.lax.scan(body, (state, obs), t0 + jnp.arange(chunk))
