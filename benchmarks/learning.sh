@@ -3,15 +3,19 @@
 # then evaluation. Usage: benchmarks/learning.sh [minutes] [seeds...]
 # Each run's metrics.csv gives the wall-clock time to the first completed lap (eval_lap_s first
 # non-empty) and to beating the AI; benchmarks/summarise_learning.py prints the table.
+# Environment: C_W=<weight> sets the wall-contact weight c_w of Eq. (1) (default: the paper's
+# 0.005); OUT=<dir> the output folder (default runs/learning).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 MIN=${1:-30}; shift || true
 SEEDS=${*:-0 1 2}
+OUT=${OUT:-runs/learning}
+mkdir -p "$OUT"
 for s in $SEEDS; do
-  gtsjax train --preset cpu --track expressway --out "runs/learning/seed$s" --seed "$s" \
-    --minutes "$MIN" --no-progress > "runs/learning/seed$s.log" 2>&1 &
+  gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} \
+    --minutes "$MIN" --no-progress > "$OUT/seed$s.log" 2>&1 &
 done
 wait
-for s in $SEEDS; do gtsjax eval "runs/learning/seed$s" --json > "runs/learning/seed$s.eval.json"; done
-python benchmarks/summarise_learning.py runs/learning
+for s in $SEEDS; do gtsjax eval "$OUT/seed$s" --json > "$OUT/seed$s.eval.json"; done
+python benchmarks/summarise_learning.py "$OUT"

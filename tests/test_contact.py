@@ -50,3 +50,20 @@ def test_side_by_side_overlap_pushes_cars_apart_laterally():
     new, hit = car_contact(car, jnp.ones((1, 2), bool), P)
     assert np.all(np.asarray(hit))
     assert float(new.pos[0, 1, 1] - new.pos[0, 0, 1]) > 1.5
+
+
+def test_footprint_extent_equals_the_farthest_corner_along_the_normal():
+    from gtsjax.contact import footprint_corners, footprint_extent
+
+    rng = np.random.default_rng(0)
+    yaw = jnp.asarray(rng.uniform(-np.pi, np.pi, 64), jnp.float32)
+    ang = rng.uniform(-np.pi, np.pi, 64)
+    nrm = jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], -1), jnp.float32)
+    pos = jnp.asarray(rng.normal(size=(64, 2)) * 100, jnp.float32)
+    corners = np.asarray(footprint_corners(pos, yaw, P)) - np.asarray(pos)[:, None]
+    along = np.einsum("ncx,nx->nc", corners, np.asarray(nrm))
+    ext = np.asarray(footprint_extent(yaw, nrm, P))
+    np.testing.assert_allclose(ext, along.max(1), atol=1e-4)
+    np.testing.assert_allclose(-ext, along.min(1), atol=1e-4)
+    # a car square to the wall reaches out by half its width
+    np.testing.assert_allclose(float(footprint_extent(jnp.float32(0.0), jnp.array([0.0, 1.0]), P)), 0.5 * P.width, rtol=1e-6)

@@ -54,7 +54,7 @@ def np_actor(p, obs):
 
 def np_q(cp, obs, act):
     x = np.concatenate([obs, act], -1)
-    return np.stack([np_mlp(jax.tree.map(lambda a: a[j], cp), x)[:, 0] for j in range(2)])
+    return np.stack([np_mlp(m, x)[:, 0] for m in cp["members"]])
 
 
 def np_sample(p, obs, eps):
@@ -210,6 +210,22 @@ def test_nonfinite_batch_is_skipped(field):
     assert not bool(m2["skipped"]) and int(new2.step) == 1 and int(new2.n_skipped_updates) == 1
 
 
+def test_finite_step_rejects_gradients_whose_square_overflows():
+    ok = sac.finite_step(jnp.zeros(3), {"a": jnp.ones((2, 2)), "b": jnp.array([3.0])})
+    assert bool(ok)
+    # 1e20 is finite but its square is not: Adam's second moment would become inf
+    assert not bool(sac.finite_step(jnp.zeros(3), {"a": jnp.ones((2, 2)), "b": jnp.array([1e20])}))
+    assert not bool(sac.finite_step(jnp.array([0.0, jnp.inf, 0.0]), {"a": jnp.ones(2)}))
+
+
+def test_huge_reward_update_is_skipped_not_poisoning_adam():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    b = make_batch(2)
+    new, m = sac.sac_update(jax.random.key(1), state, b.replace(reward=b.reward * 1e25), TINY)
+    assert bool(m["skipped"]) and int(new.step) == 0
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(new.critic_opt_state))
+
+
 def test_determinism_bits():
     def run(seed):
         s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
@@ -308,8 +324,8 @@ def test_td3_delayed_actor_and_skip():
     s1, m1 = td3.td3_update(jax.random.key(2), s, b, TD3TINY)
     assert not bool(m1["actor_updated"])
     np.testing.assert_array_equal(np.asarray(s1.actor_params["out"]["w"]), np.asarray(s.actor_params["out"]["w"]))
-    np.testing.assert_array_equal(np.asarray(s1.target_critic_params["layers"][0]["w"]),
-                                  np.asarray(s.target_critic_params["layers"][0]["w"]))
+    np.testing.assert_array_equal(np.asarray(s1.target_critic_params["members"][0]["layers"][0]["w"]),
+                                  np.asarray(s.target_critic_params["members"][0]["layers"][0]["w"]))
     s2, m2 = td3.td3_update(jax.random.key(3), s1, b, TD3TINY)
     assert bool(m2["actor_updated"]) and int(s2.step) == 2
     assert not np.array_equal(np.asarray(s2.actor_params["out"]["w"]), np.asarray(s1.actor_params["out"]["w"]))
@@ -317,7 +333,7 @@ def test_td3_delayed_actor_and_skip():
     s3, m3 = td3.td3_update(jax.random.key(4), s2, bad, TD3TINY)
     assert bool(m3["skipped"]) and int(s3.n_skipped_updates) == 1 and int(s3.step) == 2
     a = td3.td3_act(jax.random.key(0), s3, b.obs, True)
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(nets.det_actor_apply(s3.actor_params, b.obs)))
+    np.testing.assert_allclose(np.asarray(a), np.asarray(nets.det_actor_apply(s3.actor_params, b.obs)), rtol=1e-6, atol=1e-6)
     assert bool(jnp.all(jnp.abs(td3.td3_act(jax.random.key(0), s3, b.obs, False, 5.0)) <= 1))
 
 

@@ -33,6 +33,20 @@ def footprint_corners(pos, yaw, p: VehicleParams):
     return pos[..., None, :] + sx[..., None] * fwd + sy[..., None] * lft
 
 
+def footprint_extent(yaw, nrm, p: VehicleParams):
+    """Largest offset of a body corner from the CoG along the unit vector nrm (..., 2): (...,).
+
+    The corners are +-L/2 forward and +-W/2 left of the CoG, so the extreme is
+    L/2 |fwd . n| + W/2 |left . n|, the same as the max over `footprint_corners` without building
+    the (..., 4, 2) corner array (components written out: XLA CPU does not fuse sums over a size-2
+    axis).
+    """
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    fn = c * nrm[..., 0] + s * nrm[..., 1]
+    ln = -s * nrm[..., 0] + c * nrm[..., 1]
+    return 0.5 * p.length * jnp.abs(fn) + 0.5 * p.width * jnp.abs(ln)
+
+
 def wall_contact(track: Track, car: CarState, idx, p: VehicleParams):
     """Resolve contact of cars with both walls.
 
@@ -44,10 +58,9 @@ def wall_contact(track: Track, car: CarState, idx, p: VehicleParams):
     """
     # A substep moves a car at most ~1.5 m (150 m/s x 10 ms): +-2 points at 2 m spacing is enough.
     s, d, idx, nrm, w_l, w_r = project_frame(track, car.pos, idx, window=2)
-    corners = footprint_corners(car.pos, car.yaw, p)  # (..., 4, 2)
-    d_c = d[..., None] + jnp.sum((corners - car.pos[..., None, :]) * nrm[..., None, :], -1)
-    pen_l = jnp.maximum(jnp.max(d_c, -1) - w_l, 0.0)  # beyond the left wall
-    pen_r = jnp.maximum(-w_r - jnp.min(d_c, -1), 0.0)  # beyond the right wall
+    ext = footprint_extent(car.yaw, nrm, p)
+    pen_l = jnp.maximum(d + ext - w_l, 0.0)  # beyond the left wall
+    pen_r = jnp.maximum(-w_r - (d - ext), 0.0)  # beyond the right wall
     hit = (pen_l > 0) | (pen_r > 0)
     shift = pen_r - pen_l  # along +normal
     pos = car.pos + shift[..., None] * nrm

@@ -258,24 +258,21 @@ class Env:
             def sub(_, carry):
                 car, idx, wall_n, car_n = carry
                 new = substep(car, steer_cmd, w_cmd, vp, dt)
-                new = jax.tree_util.tree_map(
-                    lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
-                    new, car)
-                fixed, idx_w, _, _, hit_w = wall_contact(tr, new, idx, vp)
-                # Parked (inactive) cars are left untouched.
-                new = jax.tree_util.tree_map(
-                    lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b),
-                    fixed, new)
-                idx = jnp.where(active, idx_w, idx)
+                new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
                 hit_w = hit_w & active
                 if C > 1:
-                    new, hit_c = car_contact(new, active, vp)
+                    new, hit_c = car_contact(new, active, vp)  # parked cars take no part
                 else:
                     hit_c = jnp.zeros_like(hit_w)
                 return new, idx, wall_n + hit_w, car_n + hit_c
 
             zero_n = jnp.zeros(idx.shape, jnp.int32)
-            return jax.lax.fori_loop(0, self.substeps, sub, (car, idx, zero_n, zero_n))
+            out, idx_out, wall_n, car_n = jax.lax.fori_loop(0, self.substeps, sub, (car, idx, zero_n, zero_n))
+            # Parked (inactive) cars are integrated with the rest (they touch nothing) and put back
+            # here, once per step: masking every substep cost ~20 % of a step at 80 groups.
+            out = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b), out, car)
+            return out, jnp.where(active, idx_out, idx), wall_n, car_n
 
         car, idx, wall_n, car_n = physics(state.car, state.idx, steer_cmd, w_cmd, active)
         s_new, _, idx = project(tr, car.pos, idx, window=2)

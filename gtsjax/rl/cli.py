@@ -19,6 +19,8 @@ def register(sub):
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     t.add_argument("--curriculum", choices=["none", "agent1", "agent2", "agent3", "standard"],
                    default="none", help="paper curriculum (stage lengths split total-steps 1:1:1)")
+    t.add_argument("--c-w", type=float, default=None,
+                   help="wall-contact weight c_w of Eq. (1) for stage-1 training (paper and default: 0.005)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -82,6 +84,16 @@ def cmd_train(args):
         stages = paper_curriculum(cfg.total_steps // 2, cfg.total_steps - cfg.total_steps // 2, agent=1)
     elif args.curriculum in ("agent2", "agent3"):
         stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
+    if args.c_w is not None:
+        from gtsjax.cli import UserError
+        from gtsjax.curriculum import Stage
+
+        if args.curriculum != "none":
+            raise UserError("--c-w sets the stage-1 weight; a --curriculum carries the paper's weights")
+        if not args.c_w >= 0:
+            raise UserError(f"--c-w must be >= 0, got {args.c_w}")
+
+        stages = [Stage("stage1", cfg.total_steps, "stage1", c_w=args.c_w)]
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)

@@ -9,7 +9,9 @@ Params layout (all float32):
   actor:        {"torso": mlp, "mean": {"w","b"}, "log_std": {"w","b"}}  (separate heads, so the
                 exploration head can be re-initialised on its own between curriculum stages)
   det. actor:   {"torso": mlp, "out": {"w","b"}}                          (TD3)
-  twin critic:  mlp params with a leading ensemble axis of size 2 on every leaf, applied with vmap.
+  twin critic:  {"members": [mlp, mlp]}, one separate MLP per ensemble member (not stacked and
+                vmapped: XLA CPU runs the batched dots and the slices of stacked weights ~30 %
+                slower than separate products, measured in the SAC update).
 """
 
 from __future__ import annotations
@@ -162,12 +164,35 @@ def det_actor_apply(params: dict, obs: jax.Array) -> jax.Array:
 def critic_init(
     key: jax.Array, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), n_critics: int = 2
 ) -> dict:
-    """An ensemble of `n_critics` Q networks, stacked on a leading axis of each leaf."""
+    """An ensemble of `n_critics` Q networks Q_j(s, a) = mlp_j(concat(s, a)), each (in, *hidden, 1)."""
     keys = jax.random.split(key, n_critics)
-    return jax.vmap(lambda k: mlp_init(k, (obs_dim + act_dim, *hidden, 1)))(keys)
+    return {"members": [mlp_init(k, (obs_dim + act_dim, *hidden, 1)) for k in keys]}
+
+
+def critic_obs_features(params: dict, obs: jax.Array) -> list[jax.Array]:
+    """Each member's first-layer product with the observation: obs (..., obs_dim) -> [(..., h1)] * n.
+
+    SAC evaluates the same critics at (s, a) and at (s, pi(s)); computing this once serves both
+    (`critic_apply_features`), which saves a fifth of the critic work of an update.
+    """
+    obs_dim = obs.shape[-1]
+    return [obs @ m["layers"][0]["w"][:obs_dim] for m in params["members"]]
+
+
+def critic_apply_features(params: dict, obs_features: list[jax.Array], action: jax.Array) -> jax.Array:
+    """Q values from `critic_obs_features(params, obs)` and actions (..., act_dim) -> (n_critics, ...).
+
+    Equal to `critic_apply(params, obs, action)` up to float rounding.
+    """
+    act_dim = action.shape[-1]
+    out = []
+    for m, f in zip(params["members"], obs_features):
+        first, rest = m["layers"][0], m["layers"][1:]
+        x = jax.nn.relu(f + action @ first["w"][-act_dim:] + first["b"])
+        out.append(mlp_apply({"layers": rest}, x)[..., 0])
+    return jnp.stack(out)
 
 
 def critic_apply(params: dict, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Q values of every ensemble member: obs (..., obs_dim), action (..., act_dim) -> (n_critics, ...)."""
-    x = jnp.concatenate([obs, action], axis=-1)
-    return jax.vmap(lambda p: mlp_apply(p, x)[..., 0])(params)
+    return critic_apply_features(params, critic_obs_features(params, obs), action)

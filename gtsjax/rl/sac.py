@@ -148,10 +148,13 @@ def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params
     alpha = jnp.exp(log_alpha)
     sg_alpha = jax.lax.stop_gradient(alpha)
     y = critic_target(k_next, actor_params, target_critic_params, sg_alpha, batch, config)
-    q = nets.critic_apply(critic_params, batch.obs, batch.action)
+    # The critics see the same observations in both terms: their first-layer obs product is shared.
+    feats = nets.critic_obs_features(critic_params, batch.obs)
+    q = nets.critic_apply_features(critic_params, feats, batch.action)
     critic_loss = jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1))
     a_pi, logp = nets.actor_sample(k_pi, actor_params, batch.obs)
-    q_pi = jnp.min(nets.critic_apply(jax.lax.stop_gradient(critic_params), batch.obs, a_pi), axis=0)
+    sg = jax.lax.stop_gradient
+    q_pi = jnp.min(nets.critic_apply_features(sg(critic_params), sg(feats), a_pi), axis=0)
     actor_loss = jnp.mean(sg_alpha * logp - q_pi)
     alpha_loss = -log_alpha * jnp.mean(jax.lax.stop_gradient(logp) + _target_entropy(config, act_dim))
     aux = {"q_mean": jnp.mean(q), "target_mean": jnp.mean(y), "entropy": -jnp.mean(logp), "alpha": alpha}
@@ -161,6 +164,17 @@ def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params
 def _all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+def finite_step(losses: jax.Array, grads) -> jax.Array:
+    """True when the losses and the sum of squared gradients are finite.
+
+    Enough for the Adam step to keep a finite state finite: every g and g^2 is then finite, so the
+    moments stay finite and so do the parameters. One reduction over the gradients, where checking
+    every new parameter and moment leaf separately cost ~10 % of an update at batch 256.
+    """
+    sq = sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads))
+    return jnp.all(jnp.isfinite(losses)) & jnp.isfinite(sq)
 
 
 def select_tree(pred: jax.Array, on_true, on_false):
@@ -200,7 +214,7 @@ def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACC
         alpha_opt_state=alpha_os, step=state.step + 1,
     )
     losses = jnp.stack([lc, la, lal])
-    ok = jnp.all(jnp.isfinite(losses)) & _all_finite((actor_p, critic_p, log_alpha, actor_os, critic_os, alpha_os))
+    ok = finite_step(losses, (g_actor, g_critic, g_alpha))
     out = select_tree(ok, new, state)
     out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     metrics = {"critic_loss": lc, "actor_loss": la, "alpha_loss": lal, "skipped": ~ok, **aux}
