@@ -72,3 +72,36 @@ def test_second_chunk_and_a_stage_switch_compile_nothing(expressway):
     ts, m = tr.run_chunk(ts, p2)
     assert tr.run_chunk._cache_size() == 1
     assert np.isfinite(float(m["reward"]))
+
+
+def test_a_stage_without_exploration_reset_keeps_the_temperature(tmp_path, monkeypatch):
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    calls = []
+    orig = Trainer.reset_exploration
+    monkeypatch.setattr(Trainer, "reset_exploration", lambda self, *a: calls.append(1) or orig(self, *a))
+    cfg = dataclasses.replace(TINY, eval_every_chunks=0)
+    stages = [Stage("a", 80, "stage1", c_w=0.005),
+              Stage("b", 80, "stage1", c_w=0.02, reset_exploration=False),
+              Stage("c", 160, "stage1", c_w=0.02)]
+    logs = []
+    train(cfg, get_track("procedural:1"), tmp_path, stages=stages, progress=False, log=logs.append)
+    assert len(calls) == 1  # entering "c" only
+    assert any("stage b" in m for m in logs) and any("stage c" in m for m in logs)
+    rows = list(__import__("csv").DictReader(open(tmp_path / "metrics.csv")))
+    assert [r["stage"] for r in rows] == ["a", "b", "c", "c"]
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--c-w-after", "oops"], "must be N:W"),
+    (["--c-w-after", "0:0.02"], "need 0 < N"),
+    (["--c-w", "-1"], "--c-w must be >= 0"),
+    (["--c-w", "0.01", "--curriculum", "agent3"], "sets the stage-1 weight"),
+])
+def test_train_cli_rejects_bad_wall_weights_in_one_line(tmp_path, capsys, argv, msg):
+    from gtsjax.cli import main
+
+    assert main(["train", "--preset", "smoke", "--out", str(tmp_path / "r"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and msg in err

@@ -2,7 +2,8 @@
 
 One ego step = 0.1 s of simulated time for one learning car and its opponents. Each configuration
 runs a jitted `lax.scan` of `chunk` steps with random ego actions (no host round trip per step),
-and reports the median over `repeats` timed chunks, after a compile/warm-up chunk.
+and reports the median over `repeats` timed chunks (more, up to about `min_seconds` of timed
+work, for small worlds), after a compile/warm-up chunk.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def _rollout_fn(env: Env, params, chunk: int):
 
 
 def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, repeats: int = 5,
-                 driver=scripted_driver) -> dict:
+                 driver=scripted_driver, min_seconds: float = 3.0) -> dict:
     env = Env.for_track(track, n_sims=n_sims, n_egos=n_egos, n_opponents=n_opp, driver=driver)
     scenario = {0: "stage1", 1: "stage2", 5: "A"}.get(n_opp, "stage1")
     params = env.default_params(track, scenario=scenario)
@@ -47,6 +48,12 @@ def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, r
     state, out = run(state, jax.random.key(1))
     jax.block_until_ready(out)
     compile_s = time.perf_counter() - t0
+    # At least ~min_seconds of timed work: a 50-step chunk of 80 groups is ~0.1 s, too short for a
+    # stable median on a shared machine.
+    t0 = time.perf_counter()
+    state, out = run(state, jax.random.key(10_000))
+    jax.block_until_ready(out)
+    repeats = max(repeats, int(min_seconds / max(time.perf_counter() - t0, 1e-6)))
     times = []
     for i in range(repeats):
         t0 = time.perf_counter()
@@ -59,6 +66,7 @@ def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, r
     return {"n_sims": n_sims, "n_egos": env.n_groups, "opponents_per_ego": n_opp,
             "ego_steps_per_s": round(ego_sps, 1), "car_steps_per_s": round(ego_sps * (1 + n_opp), 1),
             "compile_s": round(compile_s, 2), "ms_per_world_step": round(1e3 * med / chunk, 3),
+            "repeats": repeats,
             "finite": finite, "backend": jax.default_backend()}
 
 

@@ -20,7 +20,9 @@ class Stage:
 
     name: label; transitions: how many transitions (all egos) this stage lasts;
     scenario: start configuration ('stage1', 'stage2', 'stage3', 'A', 'B');
-    c_w, c_c, c_r, c_d: reward weights (c_c = c_r = 0 gives Eq. (1)).
+    c_w, c_c, c_r, c_d: reward weights (c_c = c_r = 0 gives Eq. (1));
+    reset_exploration: re-initialise SAC's exploration term on entering this stage (the paper's
+    rule at a curriculum switch; False for a mere reward-weight change within a stage).
     """
 
     name: str
@@ -30,6 +32,7 @@ class Stage:
     c_c: float = 0.0
     c_r: float = 0.0
     c_d: float = 100.0
+    reset_exploration: bool = True
 
 
 def paper_curriculum(stage1: int, stage2: int, stage3: int = 0, agent: int = 3) -> list[Stage]:

@@ -55,7 +55,7 @@ def _time_loop(step: Callable, carry, seconds: float, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def _ours(batch_size: int, seconds: float, repeats: int) -> float:
+def _ours_step(batch_size: int):
     cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size)
     state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
     batch = _random_batch(jax.random.key(1), batch_size)
@@ -66,7 +66,12 @@ def _ours(batch_size: int, seconds: float, repeats: int) -> float:
         key, k = jax.random.split(key)
         return key, update(k, s)
 
-    return _time_loop(step, (jax.random.key(2), state), seconds, repeats)
+    return step, (jax.random.key(2), state)
+
+
+def _ours(batch_size: int, seconds: float, repeats: int) -> float:
+    step, carry = _ours_step(batch_size)
+    return _time_loop(step, carry, seconds, repeats)
 
 
 def _brax_sgd_step(batch_size: int):
@@ -116,7 +121,7 @@ def _brax_sgd_step(batch_size: int):
     return jax.jit(sgd_step, donate_argnums=1), state
 
 
-def _brax(batch_size: int, seconds: float, repeats: int) -> float:
+def _brax_step(batch_size: int):
     update, state = _brax_sgd_step(batch_size)
 
     def step(carry):
@@ -124,19 +129,51 @@ def _brax(batch_size: int, seconds: float, repeats: int) -> float:
         key, k = jax.random.split(key)
         return key, update(k, s)
 
-    return _time_loop(step, (jax.random.PRNGKey(2), state), seconds, repeats)
+    return step, (jax.random.PRNGKey(2), state)
 
 
-def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 5) -> list[dict]:
-    """[{impl, batch, updates_per_s}] for our SAC and, when importable, brax's, on the same sizes."""
+def _interleaved(steps: dict, seconds: float, repeats: int) -> dict:
+    """Median calls/s of each `carry = step(carry)`, timed in alternating windows so that machine
+    noise hits every implementation alike (the ratio is what the benchmark is for)."""
+    carries, n = {}, {}
+    for name, (step, carry) in steps.items():
+        carry = step(carry)  # warm-up (compile)
+        jax.block_until_ready(carry)
+        t0 = time.perf_counter()
+        carry = step(carry)
+        jax.block_until_ready(carry)
+        n[name] = max(1, int(seconds / repeats / max(time.perf_counter() - t0, 1e-6)))
+        carries[name] = carry
+    rates = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, (step, _) in steps.items():
+            carry = carries[name]
+            t0 = time.perf_counter()
+            for _ in range(n[name]):
+                carry = step(carry)
+            jax.block_until_ready(carry)
+            rates[name].append(n[name] / (time.perf_counter() - t0))
+            carries[name] = carry
+    return {name: statistics.median(r) for name, r in rates.items()}
+
+
+def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7) -> list[dict]:
+    """[{impl, batch, updates_per_s}] for our SAC and, when importable, brax's, on the same sizes,
+    timed in alternating windows; our rows carry `ratio_vs_brax` when brax ran."""
     out = []
     for b in batches:
-        out.append({"impl": "gtsjax", "batch": b, "updates_per_s": _ours(b, seconds, repeats)})
+        steps = {"gtsjax": _ours_step(b)}
         try:
-            rate = _brax(b, seconds, repeats)
+            steps["brax"] = _brax_step(b)
         except ImportError:
-            continue
-        out.append({"impl": "brax", "batch": b, "updates_per_s": rate})
+            pass
+        rates = _interleaved(steps, seconds, repeats)
+        row = {"impl": "gtsjax", "batch": b, "updates_per_s": round(rates["gtsjax"], 2)}
+        if "brax" in rates:
+            row["ratio_vs_brax"] = round(rates["gtsjax"] / rates["brax"], 3)
+        out.append(row)
+        if "brax" in rates:
+            out.append({"impl": "brax", "batch": b, "updates_per_s": round(rates["brax"], 2)})
     return out
 
 

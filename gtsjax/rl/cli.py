@@ -21,6 +21,8 @@ def register(sub):
                    default="none", help="paper curriculum (stage lengths split total-steps 1:1:1)")
     t.add_argument("--c-w", type=float, default=None,
                    help="wall-contact weight c_w of Eq. (1) for stage-1 training (paper and default: 0.005)")
+    t.add_argument("--c-w-after", default=None, metavar="N:W",
+                   help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -94,6 +96,22 @@ def cmd_train(args):
             raise UserError(f"--c-w must be >= 0, got {args.c_w}")
 
         stages = [Stage("stage1", cfg.total_steps, "stage1", c_w=args.c_w)]
+    if args.c_w_after is not None:
+        from gtsjax.cli import UserError
+        from gtsjax.curriculum import Stage
+
+        try:
+            n_s, w_s = args.c_w_after.split(":")
+            n_after, w_after = int(n_s), float(w_s)
+        except ValueError:
+            raise UserError(f"--c-w-after must be N:W (transitions:weight), got {args.c_w_after!r}") from None
+        if args.curriculum != "none":
+            raise UserError("--c-w-after applies to stage-1 training; a --curriculum carries the paper's weights")
+        if not (0 < n_after < cfg.total_steps and w_after >= 0):
+            raise UserError(f"--c-w-after: need 0 < N < total steps ({cfg.total_steps}) and W >= 0, got {args.c_w_after}")
+        w0 = 0.005 if args.c_w is None else args.c_w
+        stages = [Stage("stage1", n_after, "stage1", c_w=w0),
+                  Stage("stage1-late", cfg.total_steps - n_after, "stage1", c_w=w_after, reset_exploration=False)]
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)

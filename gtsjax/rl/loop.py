@@ -145,7 +145,8 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                 # Curriculum switch: traced params only (no recompile); keep the buffer,
                 # re-initialise the exploration term.
                 stage_i, params = i, params_for(i)
-                ts = ts.replace(learner=trainer.reset_exploration(ts.learner, ts.key))
+                if stages[i].reset_exploration:
+                    ts = ts.replace(learner=trainer.reset_exploration(ts.learner, ts.key))
                 log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
             t0 = time.perf_counter()
             upd0 = int(ts.learner.step)
