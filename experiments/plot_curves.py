@@ -17,13 +17,16 @@ def main():
     ap.add_argument("--out", default="learning_curves.png")
     a = ap.parse_args()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    names = [Path(r).name for r in a.runs]
     for run in a.runs:
         rows = list(csv.DictReader(open(Path(run) / "metrics.csv")))
+        # runs from several folders often share a name (seed0, ...): then label with the folder
+        label = Path(run).name if names.count(Path(run).name) == 1 else f"{Path(run).parent.name}/{Path(run).name}"
         x = [int(r["transitions"]) for r in rows]
-        ax1.plot(x, [float(r["reward"]) for r in rows], label=Path(run).name)
+        ax1.plot(x, [float(r["reward"]) for r in rows], label=label)
         ev = [(int(r["transitions"]), float(r["eval_lap_s"])) for r in rows if r["eval_lap_s"]]
         if ev:
-            ax2.plot(*zip(*ev), "o-", label=Path(run).name)
+            ax2.plot(*zip(*ev), "o-", label=label)
         for i in range(1, len(rows)):
             if rows[i]["stage"] != rows[i - 1]["stage"]:
                 ax1.axvline(x[i], ls="--", c="r", lw=0.8)
