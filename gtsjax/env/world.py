@@ -269,7 +269,7 @@ class Env:
             zero_n = jnp.zeros(idx.shape, jnp.int32)
             out, idx_out, wall_n, car_n = jax.lax.fori_loop(0, self.substeps, sub, (car, idx, zero_n, zero_n))
             # Parked (inactive) cars are integrated with the rest (they touch nothing) and put back
-            # here, once per step: masking every substep cost ~20 % of a step at 80 groups.
+            # here, once per step: masking inside every substep was 117 kernels per step at 80 groups.
             out = jax.tree_util.tree_map(
                 lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b), out, car)
             return out, jnp.where(active, idx_out, idx), wall_n, car_n

@@ -10,8 +10,8 @@ Params layout (all float32):
                 exploration head can be re-initialised on its own between curriculum stages)
   det. actor:   {"torso": mlp, "out": {"w","b"}}                          (TD3)
   twin critic:  {"members": [mlp, mlp]}, one separate MLP per ensemble member (not stacked and
-                vmapped: XLA CPU runs the batched dots and the slices of stacked weights ~30 %
-                slower than separate products, measured in the SAC update).
+                vmapped: on XLA CPU a batched (vmapped) 4096 x 256 x 256 product measured ~30 %
+                slower than two separate ones, and stacked weights need slicing copies).
 """
 
 from __future__ import annotations
@@ -173,7 +173,7 @@ def critic_obs_features(params: dict, obs: jax.Array) -> list[jax.Array]:
     """Each member's first-layer product with the observation: obs (..., obs_dim) -> [(..., h1)] * n.
 
     SAC evaluates the same critics at (s, a) and at (s, pi(s)); computing this once serves both
-    (`critic_apply_features`), which saves a fifth of the critic work of an update.
+    (`critic_apply_features`), which saves ~7 % of the FLOPs of a SAC update.
     """
     obs_dim = obs.shape[-1]
     return [obs @ m["layers"][0]["w"][:obs_dim] for m in params["members"]]
