@@ -25,7 +25,7 @@ from flax import struct
 
 from gtsjax.contact import car_contact, footprint_corners, wall_contact
 from gtsjax.env.rewards import RewardParams, overtaking_reward
-from gtsjax.opponents.ai import ai_driver
+from gtsjax.opponents.ai import ai_driver, line_heading
 from gtsjax.opponents.scripted import DriverParams, default_driver_params
 from gtsjax.sensors import lidar
 from gtsjax.sensors.observation import CURV_TIMES, OBS_DIM
@@ -196,11 +196,8 @@ class Env:
         # yaw rate and steer of its curvature, 85 % of the profile speed. Started mid-corner at
         # the limit with zero yaw rate, a car would otherwise slide into the wall.
         dp = params.driver
-        h = 0.5 * tr.ds
-        dalpha = (interp_at(tr, dp.line_offset, s_all + h) - interp_at(tr, dp.line_offset, s_all - h)) / (2 * h)
-        kap_c = interp_at(tr, tr.kappa, s_all)
-        yaw_opp = yaw + jnp.arctan2(dalpha, 1.0 - kap_c * d_opp)
-        kap_line = kap_c if dp.line_kappa is None else interp_at(tr, dp.line_kappa, s_all)
+        yaw_opp = yaw + line_heading(tr, dp.line_offset, s_all, d_opp, 0.5 * tr.ds)
+        kap_line = interp_at(tr, tr.kappa if dp.line_kappa is None else dp.line_kappa, s_all)
         v_opp = 0.85 * pace * interp_at(tr, dp.speed, s_all)
         speed = v_opp.at[:, 0].set(v_ego)
         is_opp = jnp.arange(C)[None, :] > 0
@@ -252,29 +249,26 @@ class Env:
         dt = DT / self.substeps
         active = state.active
 
-        def physics(car, idx, steer_cmd, w_cmd, active):
-            """All physics substeps: car model, wall contact, car contact (arrays (G, C, ...))."""
+        def sub(_, carry):
+            """One physics substep for all cars (G, C): car model, wall contact, car contact."""
+            car, idx, wall_n, car_n = carry
+            new = substep(car, steer_cmd, w_cmd, vp, dt)
+            new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
+            hit_w = hit_w & active
+            if C > 1:
+                new, hit_c = car_contact(new, active, vp)  # parked cars take no part
+            else:
+                hit_c = jnp.zeros_like(hit_w)
+            return new, idx, wall_n + hit_w, car_n + hit_c
 
-            def sub(_, carry):
-                car, idx, wall_n, car_n = carry
-                new = substep(car, steer_cmd, w_cmd, vp, dt)
-                new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp)
-                hit_w = hit_w & active
-                if C > 1:
-                    new, hit_c = car_contact(new, active, vp)  # parked cars take no part
-                else:
-                    hit_c = jnp.zeros_like(hit_w)
-                return new, idx, wall_n + hit_w, car_n + hit_c
-
-            zero_n = jnp.zeros(idx.shape, jnp.int32)
-            out, idx_out, wall_n, car_n = jax.lax.fori_loop(0, self.substeps, sub, (car, idx, zero_n, zero_n))
-            # Parked (inactive) cars are integrated with the rest (they touch nothing) and put back
-            # here, once per step: masking inside every substep was 117 kernels per step at 80 groups.
-            out = jax.tree_util.tree_map(
-                lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b), out, car)
-            return out, jnp.where(active, idx_out, idx), wall_n, car_n
-
-        car, idx, wall_n, car_n = physics(state.car, state.idx, steer_cmd, w_cmd, active)
+        zero_n = jnp.zeros((G, C), jnp.int32)
+        car, idx, wall_n, car_n = jax.lax.fori_loop(
+            0, self.substeps, sub, (state.car, state.idx, zero_n, zero_n))
+        # Parked (inactive) cars are integrated with the rest (they touch nothing) and put back
+        # here, once per step: masking inside every substep was 117 kernels per step at 80 groups.
+        car = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b), car, state.car)
+        idx = jnp.where(active, idx, state.idx)
         s_new, _, idx = project(tr, car.pos, idx, window=2)
         ds = wrap_progress(s_new - state.s, tr.length) * active
         rho_w = (wall_n > 0).astype(jnp.float32)

@@ -126,6 +126,13 @@ def _steer_table(tab: AITables, v, frac):
             + tu * ((1 - tw) * t[i0 + 1, j0] + tw * t[i0 + 1, j0 + 1]))
 
 
+def line_heading(track: Track, line_offset, s, off, h):
+    """Heading of a line d = line_offset(s) (here offset to `off`) relative to the centre-line
+    tangent at arc length s: atan(d'(s) / (1 - kappa(s) off)), d' by central differences over +-h m."""
+    dal = (interp_at(track, line_offset, s + h) - interp_at(track, line_offset, s - h)) / (2 * h)
+    return jnp.arctan2(dal, 1.0 - interp_at(track, track.kappa, s) * off)
+
+
 def ai_commands(track: Track, dp: DriverParams, vp: VehicleParams, car, s, idx, lat_offset, pace,
                 active):
     """Commands (..., C, 2) for cars of batch shape (..., C) (same group = same leading index)."""
@@ -146,10 +153,8 @@ def ai_commands(track: Track, dp: DriverParams, vp: VehicleParams, car, s, idx, 
     course_p = course + td * car.r
     off = interp_at(track, dp.line_offset, s_p) + lat_offset
     h = 1.0
-    dal = (interp_at(track, dp.line_offset, s_p + h) - interp_at(track, dp.line_offset, s_p - h)) / (2 * h)
     tan_p = interp_at(track, track.tangent, s_p)
-    kc = interp_at(track, track.kappa, s_p)
-    psi_line = jnp.arctan2(tan_p[..., 1], tan_p[..., 0]) + jnp.arctan2(dal, 1.0 - kc * off)
+    psi_line = jnp.arctan2(tan_p[..., 1], tan_p[..., 0]) + line_heading(track, dp.line_offset, s_p, off, h)
     e_y = off - d_p
     e_psi = psi_line - course_p
     e_psi = jnp.arctan2(jnp.sin(e_psi), jnp.cos(e_psi))
@@ -178,8 +183,8 @@ def ai_commands(track: Track, dp: DriverParams, vp: VehicleParams, car, s, idx, 
     # Cars ahead in the same group: gap along the track and lateral overlap with my path.
     ds = wrap_progress(s[..., None, :] - s[..., :, None], track.length)  # [i, j] = s_j - s_i
     d_j = d[..., None, :]
-    off_at_j = interp_at(track, dp.line_offset, s[..., None, :] + 0.0 * s[..., :, None]) \
-        + lat_offset[..., :, None]
+    # My path at car j's position: the line offset there (one lookup per car) plus my own shift.
+    off_at_j = interp_at(track, dp.line_offset, s)[..., None, :] + lat_offset[..., :, None]
     lat_sep = jnp.minimum(jnp.abs(d_j - off_at_j), jnp.abs(d_j - d[..., :, None]))
     n = s.shape[-1]
     ahead = ((ds > 0.0) & (ds < tab.follow_range) & (lat_sep < vp.width + tab.lat_clear)

@@ -20,7 +20,7 @@ def track_hash(track) -> str:
 
 
 @functools.lru_cache(maxsize=16)
-def _reference(key: str, track_holder) -> dict:
+def _reference(track_holder) -> dict:
     track = track_holder.track
     _, _, prof = qss_profile(track)
     run = drive_laps(track, ai_driver_params(track), laps=2)
@@ -47,4 +47,4 @@ def reference_laps(track) -> dict:
     """{'qss_lap_time_s', 'ai_lap_time_s' (mean of 2 flying laps at the default pace),
     'ai_wall_contact_s'} for `track` (cached per track content)."""
     k = track_hash(track)
-    return dict(_reference(k, _Holder(track, k)))
+    return dict(_reference(_Holder(track, k)))

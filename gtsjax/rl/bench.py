@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import statistics
 import time
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -36,25 +35,6 @@ def _random_batch(key: jax.Array, b: int) -> replay.Transition:
     )
 
 
-def _time_loop(step: Callable, carry, seconds: float, repeats: int) -> float:
-    """Median calls/s of `carry = step(carry)` over `repeats` timed windows of about `seconds`/repeats."""
-    carry = step(carry)  # warm-up (compile)
-    jax.block_until_ready(carry)
-    t0 = time.perf_counter()
-    carry = step(carry)
-    jax.block_until_ready(carry)
-    one = max(time.perf_counter() - t0, 1e-6)
-    n = max(1, int(seconds / repeats / one))
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            carry = step(carry)
-        jax.block_until_ready(carry)
-        rates.append(n / (time.perf_counter() - t0))
-    return statistics.median(rates)
-
-
 def _ours_step(batch_size: int):
     cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size)
     state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
@@ -67,11 +47,6 @@ def _ours_step(batch_size: int):
         return key, update(k, s)
 
     return step, (jax.random.key(2), state)
-
-
-def _ours(batch_size: int, seconds: float, repeats: int) -> float:
-    step, carry = _ours_step(batch_size)
-    return _time_loop(step, carry, seconds, repeats)
 
 
 def _brax_sgd_step(batch_size: int):

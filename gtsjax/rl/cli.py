@@ -69,6 +69,36 @@ def _cfg(args):
     return dataclasses.replace(cfg, **over)
 
 
+def _wall_weight_stages(args, total: int):
+    """Stage-1 stages from --c-w / --c-w-after, or None when neither is given."""
+    if args.c_w is None and args.c_w_after is None:
+        return None
+    import dataclasses
+
+    from gtsjax.cli import UserError
+    from gtsjax.curriculum import Stage
+
+    if args.curriculum != "none":
+        raise UserError("--c-w / --c-w-after: each sets the stage-1 weight; a --curriculum carries "
+                        "the paper's weights")
+    if args.c_w is not None and not args.c_w >= 0:
+        raise UserError(f"--c-w must be >= 0, got {args.c_w}")
+    first = Stage("stage1", total, "stage1")  # the paper's c_w unless --c-w
+    if args.c_w is not None:
+        first = dataclasses.replace(first, c_w=args.c_w)
+    if args.c_w_after is None:
+        return [first]
+    try:
+        n_s, w_s = args.c_w_after.split(":")
+        n_after, w_after = int(n_s), float(w_s)
+    except ValueError:
+        raise UserError(f"--c-w-after must be N:W (transitions:weight), got {args.c_w_after!r}") from None
+    if not (0 < n_after < total and w_after >= 0):
+        raise UserError(f"--c-w-after: need 0 < N < total steps ({total}) and W >= 0, got {args.c_w_after}")
+    return [dataclasses.replace(first, transitions=n_after),
+            Stage("stage1-late", total - n_after, "stage1", c_w=w_after, reset_exploration=False)]
+
+
 def cmd_train(args):
     from gtsjax.curriculum import paper_curriculum, standard_sac
     from gtsjax.rl.loop import train
@@ -86,32 +116,7 @@ def cmd_train(args):
         stages = paper_curriculum(cfg.total_steps // 2, cfg.total_steps - cfg.total_steps // 2, agent=1)
     elif args.curriculum in ("agent2", "agent3"):
         stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
-    if args.c_w is not None:
-        from gtsjax.cli import UserError
-        from gtsjax.curriculum import Stage
-
-        if args.curriculum != "none":
-            raise UserError("--c-w sets the stage-1 weight; a --curriculum carries the paper's weights")
-        if not args.c_w >= 0:
-            raise UserError(f"--c-w must be >= 0, got {args.c_w}")
-
-        stages = [Stage("stage1", cfg.total_steps, "stage1", c_w=args.c_w)]
-    if args.c_w_after is not None:
-        from gtsjax.cli import UserError
-        from gtsjax.curriculum import Stage
-
-        try:
-            n_s, w_s = args.c_w_after.split(":")
-            n_after, w_after = int(n_s), float(w_s)
-        except ValueError:
-            raise UserError(f"--c-w-after must be N:W (transitions:weight), got {args.c_w_after!r}") from None
-        if args.curriculum != "none":
-            raise UserError("--c-w-after applies to stage-1 training; a --curriculum carries the paper's weights")
-        if not (0 < n_after < cfg.total_steps and w_after >= 0):
-            raise UserError(f"--c-w-after: need 0 < N < total steps ({cfg.total_steps}) and W >= 0, got {args.c_w_after}")
-        w0 = 0.005 if args.c_w is None else args.c_w
-        stages = [Stage("stage1", n_after, "stage1", c_w=w0),
-                  Stage("stage1-late", cfg.total_steps - n_after, "stage1", c_w=w_after, reset_exploration=False)]
+    stages = _wall_weight_stages(args, cfg.total_steps) or stages
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
