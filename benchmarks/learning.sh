@@ -5,7 +5,8 @@
 # non-empty) and to beating the AI; benchmarks/summarise_learning.py prints the table.
 # Environment: C_W=<weight> sets the wall-contact weight c_w of Eq. (1) (default: the paper's
 # 0.005); C_W_AFTER=<N:W> switches to c_w = W after N transitions; OUT=<dir> the output folder
-# (default runs/learning).
+# (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
+# machine (default: all at once).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
@@ -16,7 +17,13 @@ mkdir -p "$OUT"
 for s in $SEEDS; do
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} \
     --minutes "$MIN" --no-progress > "$OUT/seed$s.log" 2>&1 &
+  if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done
 wait
-for s in $SEEDS; do gtsjax eval "$OUT/seed$s" --json > "$OUT/seed$s.eval.json"; done
+for s in $SEEDS; do
+  gtsjax eval "$OUT/seed$s" --json > "$OUT/seed$s.eval.json"
+  # The snapshot of the fastest clean training-evaluation lap, re-evaluated from 4 other starts.
+  b="$OUT/seed$s/policy_best_clean.safetensors"
+  if [ -f "$b" ]; then gtsjax eval "$b" --json > "$OUT/seed$s.best_clean.eval.json"; fi
+done
 python benchmarks/summarise_learning.py "$OUT"

@@ -10,11 +10,16 @@ def summarise(root: Path, ai_lap: float | None):
     rows = []
     for run in sorted(p for p in root.iterdir() if p.is_dir()):
         m = list(csv.DictReader(open(run / "metrics.csv")))
-        evals = [(float(r["elapsed_s"]), float(r["eval_lap_s"]), float(r["eval_wall_s"] or 0))
+        evals = [(float(r["elapsed_s"]), float(r["eval_lap_s"]), float(r["eval_wall_s"] or 0),
+                  float(r["eval_clean_lap_s"]) if r.get("eval_clean_lap_s") else None)
                  for r in m if r.get("eval_lap_s")]
         first = evals[0][0] if evals else None
-        beat = next((t for t, lap, wall in evals if ai_lap and lap < ai_lap and wall == 0.0), None)
-        beat_any = next((t for t, lap, wall in evals if ai_lap and lap < ai_lap), None)
+        # Clean: a lap of that evaluation without wall contact (not necessarily its fastest lap).
+        beat = next((t for t, _, _, clean in evals if ai_lap and clean and clean < ai_lap), None)
+        beat_any = next((t for t, lap, _, _ in evals if ai_lap and lap < ai_lap), None)
+        cleans = [e[3] for e in evals if e[3]]
+        ev_best = run.parent / f"{run.name}.best_clean.eval.json"
+        best_clean_final = json.loads(ev_best.read_text()) if ev_best.exists() else {}
         ev = run.parent / f"{run.name}.eval.json"
         final = json.loads(ev.read_text()) if ev.exists() else {}
         rows.append({"run": run.name, "transitions": int(m[-1]["transitions"]) if m else 0,
@@ -22,6 +27,10 @@ def summarise(root: Path, ai_lap: float | None):
                      "time_to_first_lap_s": first, "time_to_beat_ai_clean_s": beat,
                      "time_to_beat_ai_s": beat_any,
                      "best_eval_lap_s": min((e[1] for e in evals), default=None),
+                     "best_eval_clean_lap_s": min(cleans, default=None),
+                     "best_clean_policy_reeval": {k: best_clean_final.get(k) for k in (
+                         "lap_time_s", "best_clean_lap_s", "clean_laps", "completed_laps",
+                         "wall_contact_per_lap_s")} if best_clean_final else None,
                      "final_lap_s": final.get("lap_time_s"),
                      "final_wall_contact_per_lap_s": final.get("wall_contact_per_lap_s"),
                      "final_best_lap_wall_contact_s": final.get("best_lap_wall_contact_s"),

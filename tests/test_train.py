@@ -105,3 +105,29 @@ def test_train_cli_rejects_bad_wall_weights_in_one_line(tmp_path, capsys, argv, 
     assert main(["train", "--preset", "smoke", "--out", str(tmp_path / "r"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and msg in err
+
+
+def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):
+    import gtsjax.rl.loop as loop
+    from gtsjax.rl.policy import load_policy
+    from gtsjax.track import get_track
+
+    cleans = iter([95.0, None, 93.0, 94.0])  # chunks 1-4: the third is the best clean lap
+
+    def fake_eval(track, apply, pparams, **kw):
+        c = next(cleans)
+        return {"lap_time_s": 90.0, "best_lap_wall_contact_s": 0.1, "best_clean_lap_s": c}
+
+    monkeypatch.setattr(loop, "time_trial", fake_eval)
+    cfg = dataclasses.replace(TINY, eval_every_chunks=1)
+    summary = loop.train(cfg, get_track("procedural:1"), tmp_path, progress=False, log=lambda *a: None)
+    assert summary["best_clean_lap_s"] == 93.0
+    snap = tmp_path / loop.BEST_CLEAN
+    meta = checkpoint.read_metadata(snap)
+    assert meta["eval"]["best_clean_lap_s"] == 93.0
+    assert meta["transitions"] == 3 * TINY.chunk_steps * TINY.n_groups
+    _, pp, _ = load_policy(snap)  # loads as a policy file (what `gtsjax eval FILE` does)
+    _, last, _ = load_policy(tmp_path)
+    diffs = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in
+             zip(jax.tree_util.tree_leaves(pp["actor"]), jax.tree_util.tree_leaves(last["actor"]))]
+    assert max(diffs) > 0  # the snapshot is chunk 3's actor, not the final one

@@ -6,6 +6,9 @@ Run directory layout:
   tb/                  TensorBoard event files
   checkpoint.safetensors  the whole TrainState (atomic write; resume is bit-exact)
   policy.safetensors   the deterministic policy + normaliser (what `gtsjax eval` loads)
+  policy_best_clean.safetensors  the policy of the training evaluation with the fastest lap
+                       without wall contact so far (written when one is found; `gtsjax eval
+                       DIR/policy_best_clean.safetensors` re-evaluates it)
   eval.json            the last evaluation
 """
 
@@ -30,6 +33,7 @@ from gtsjax.rl.policy import make_policy_apply, save_policy
 from gtsjax.rl.train import TrainConfig, Trainer, TrainState, make_env
 
 CKPT = "checkpoint.safetensors"
+BEST_CLEAN = "policy_best_clean.safetensors"
 
 
 def _jsonable(x):
@@ -86,7 +90,8 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         return stage_params(env, track, stages[i], driver_params, max_steps=cfg.episode_steps)
 
     summary = {"first_lap_s": None, "best_eval_lap_s": None, "time_to_first_lap_s": None,
-               "best_clean_lap_s": None, "time_to_first_clean_lap_s": None}
+               "best_clean_lap_s": None, "time_to_first_clean_lap_s": None,
+               "best_clean_lap_at_s": None}
     if resume and not ckpt_path.exists():
         raise checkpoint.CheckpointError(f"{ckpt_path}: --resume given but there is no checkpoint")
     if resume:
@@ -170,7 +175,13 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                     if summary["time_to_first_clean_lap_s"] is None:
                         summary["time_to_first_clean_lap_s"] = round(elapsed, 1)
                     b = summary["best_clean_lap_s"]
-                    summary["best_clean_lap_s"] = clean if b is None else min(b, clean)
+                    if b is None or clean < b:
+                        summary["best_clean_lap_s"] = clean
+                        summary["best_clean_lap_at_s"] = round(elapsed, 1)
+                        # Kept so the claim can be re-checked: the policy that drove that lap.
+                        save_policy(out, ts.learner.actor_params, ts.norm,
+                                    dict(meta, elapsed_s=elapsed, transitions=int(ts.transitions),
+                                         eval=last_eval), name=BEST_CLEAN)
                 if last_eval["lap_time_s"] is not None:
                     if summary["time_to_first_lap_s"] is None:
                         summary["time_to_first_lap_s"] = round(elapsed, 1)

@@ -16,8 +16,9 @@ from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
 POLICY_FILE = "policy.safetensors"
 
 
-def save_policy(run_dir, actor_params, norm: ObsNormalizer, meta: dict) -> Path:
-    path = Path(run_dir) / POLICY_FILE
+def save_policy(run_dir, actor_params, norm: ObsNormalizer, meta: dict,
+                name: str = POLICY_FILE) -> Path:
+    path = Path(run_dir) / name
     checkpoint.save(path, {"actor": actor_params, "norm": norm}, metadata=meta)
     return path
 
