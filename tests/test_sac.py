@@ -337,6 +337,17 @@ def test_td3_delayed_actor_and_skip():
     assert bool(jnp.all(jnp.abs(td3.td3_act(jax.random.key(0), s3, b.obs, False, 5.0)) <= 1))
 
 
+
+def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    b = make_batch(2)
+    new, m = td3.td3_update(jax.random.key(1), s, b.replace(reward=b.reward * 1e25), TD3TINY)
+    assert bool(m["skipped"]) and int(new.step) == 0 and int(new.n_skipped_updates) == 1
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(new.critic_opt_state))
+    ok, _ = td3.td3_update(jax.random.key(1), s, b, TD3TINY)
+    assert int(ok.step) == 1 and int(ok.n_skipped_updates) == 0
+
+
 # --------------------------------------------------------------------------------- learning smoke
 
 

@@ -161,11 +161,6 @@ def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params
     return critic_loss, actor_loss, alpha_loss, aux
 
 
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
-
-
 def finite_step(losses: jax.Array, grads) -> jax.Array:
     """True when the losses and the sum of squared gradients are finite.
 

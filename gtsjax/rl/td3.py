@@ -19,7 +19,7 @@ from flax import struct
 
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
-from gtsjax.rl.sac import _all_finite, select_tree
+from gtsjax.rl.sac import finite_step, select_tree
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,18 +113,19 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
         ap = optax.apply_updates(state.actor_params, u)
         tap = optax.incremental_update(ap, state.target_actor_params, config.tau)
         tcp = optax.incremental_update(critic_p, state.target_critic_params, config.tau)
-        return ap, aos, tap, tcp, la
+        return ap, aos, tap, tcp, la, finite_step(la, ga)
 
     def no_actor_step(_):
         return (state.actor_params, state.actor_opt_state, state.target_actor_params,
-                state.target_critic_params, jnp.float32(jnp.nan))
+                state.target_critic_params, jnp.float32(jnp.nan), jnp.bool_(True))
 
     delayed = (state.step + 1) % config.policy_delay == 0
-    ap, aos, tap, tcp, la = jax.lax.cond(delayed, actor_step, no_actor_step, None)
+    ap, aos, tap, tcp, la, actor_ok = jax.lax.cond(delayed, actor_step, no_actor_step, None)
     new = state.replace(actor_params=ap, target_actor_params=tap, critic_params=critic_p,
                         target_critic_params=tcp, actor_opt_state=aos, critic_opt_state=critic_os,
                         step=state.step + 1)
-    ok = jnp.isfinite(lc) & (jnp.isfinite(la) | ~delayed) & _all_finite((ap, critic_p, aos, critic_os))
+    # The same one-reduction guard as SAC (`finite_step`): finite losses and squared gradients.
+    ok = finite_step(lc, g) & actor_ok
     out = select_tree(ok, new, state).replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     return out, {"critic_loss": lc, "actor_loss": la, "q_mean": q_mean, "skipped": ~ok, "actor_updated": delayed}
 
