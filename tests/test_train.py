@@ -98,8 +98,10 @@ def test_a_stage_without_exploration_reset_keeps_the_temperature(tmp_path, monke
     (["--c-w-after", "0:0.02"], "need 0 < N"),
     (["--c-w", "-1"], "--c-w must be >= 0"),
     (["--c-w", "0.01", "--curriculum", "agent3"], "sets the stage-1 weight"),
+    (["--target-entropy", "-4", "--algo", "td3"], "SAC setting"),
+    (["--target-entropy", "nan"], "finite number"),
 ])
-def test_train_cli_rejects_bad_wall_weights_in_one_line(tmp_path, capsys, argv, msg):
+def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, capsys, argv, msg):
     from gtsjax.cli import main
 
     assert main(["train", "--preset", "smoke", "--out", str(tmp_path / "r"), *argv]) == 2
@@ -131,3 +133,15 @@ def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):
     diffs = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in
              zip(jax.tree_util.tree_leaves(pp["actor"]), jax.tree_util.tree_leaves(last["actor"]))]
     assert max(diffs) > 0  # the snapshot is chunk 3's actor, not the final one
+
+
+def test_target_entropy_reaches_the_sac_temperature_loss():
+    from argparse import Namespace
+
+    from gtsjax.rl.cli import _cfg
+
+    args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
+                     target_entropy=-4.0)
+    cfg = _cfg(args)
+    assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
+    assert _cfg(Namespace(**{**vars(args), "target_entropy": None})).learner_config().target_entropy is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 
@@ -23,6 +24,8 @@ def register(sub):
                    help="wall-contact weight c_w of Eq. (1) for stage-1 training (paper and default: 0.005)")
     t.add_argument("--c-w-after", default=None, metavar="N:W",
                    help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
+    t.add_argument("--target-entropy", type=float, default=None,
+                   help="SAC entropy target (default: -2, minus the action dimension)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -66,6 +69,14 @@ def _cfg(args):
         over["total_steps"] = args.total_steps
     if args.curriculum != "none":
         over["n_opponents"] = max(cfg.n_opponents, 1)
+    if args.target_entropy is not None:
+        from gtsjax.cli import UserError
+
+        if (args.algo or cfg.algo) != "sac":
+            raise UserError("--target-entropy is a SAC setting; this run uses TD3")
+        if not math.isfinite(args.target_entropy):
+            raise UserError(f"--target-entropy must be a finite number, got {args.target_entropy}")
+        over["target_entropy"] = args.target_entropy
     return dataclasses.replace(cfg, **over)
 
 

@@ -63,6 +63,8 @@ class TrainConfig:
     """Evaluate the deterministic policy every this many chunks (0: never)."""
     init_alpha: float = 1.0
     """SAC initial entropy temperature."""
+    target_entropy: float | None = None
+    """SAC entropy target of the temperature loss (None: -act_dim = -2, the usual choice)."""
     tau: float = 0.005
     """Polyak rate."""
     reward_scale: float = 1.0
@@ -79,7 +81,7 @@ class TrainConfig:
         if self.algo == "sac":
             return SACConfig(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
                              batch_size=self.batch_size, init_alpha=self.init_alpha,
-                             reward_scale=self.reward_scale)
+                             reward_scale=self.reward_scale, target_entropy=self.target_entropy)
         if self.algo == "td3":
             return TD3Config(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
                              batch_size=self.batch_size, reward_scale=self.reward_scale)
