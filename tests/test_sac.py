@@ -337,7 +337,6 @@ def test_td3_delayed_actor_and_skip():
     assert bool(jnp.all(jnp.abs(td3.td3_act(jax.random.key(0), s3, b.obs, False, 5.0)) <= 1))
 
 
-
 def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
     s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
     b = make_batch(2)
