@@ -20,7 +20,9 @@ from gtsjax.opponents import scripted_driver
 DEFAULT_CONFIGS = ((4, 20, 1), (4, 20, 0), (4, 20, 5), (1, 4096, 1))
 
 
-def _rollout_fn(env: Env, params, chunk: int):
+def _rollout_fn(env: Env, params, chunk: int, compiler_options=None):
+    """Jitted run(state, key) -> (state, out): `chunk` steps of random ego actions."""
+
     def body(carry, key):
         state = carry
         k_a, k_s = jax.random.split(key)
@@ -29,12 +31,11 @@ def _rollout_fn(env: Env, params, chunk: int):
         state, obs, rew, term, trunc, info = env.step(k_s, state, act, params)
         return state, jnp.sum(rew) + jnp.sum(obs[:, 0])
 
-    @jax.jit
     def run(state, key):
         state, out = jax.lax.scan(body, state, jax.random.split(key, chunk))
         return state, out
 
-    return run
+    return jax.jit(run, compiler_options=compiler_options)
 
 
 def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, repeats: int = 5,

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from gtsjax import replay
+from gtsjax.bench import interleaved_rates
 from gtsjax.rl import sac
 
 OBS_DIM, ACT_DIM, HIDDEN = 96, 2, (256, 256)
@@ -107,31 +108,6 @@ def _brax_step(batch_size: int):
     return step, (jax.random.PRNGKey(2), state)
 
 
-def _interleaved(steps: dict, seconds: float, repeats: int) -> dict:
-    """Median calls/s of each `carry = step(carry)`, timed in alternating windows so that machine
-    noise hits every implementation alike (the ratio is what the benchmark is for)."""
-    carries, n = {}, {}
-    for name, (step, carry) in steps.items():
-        carry = step(carry)  # warm-up (compile)
-        jax.block_until_ready(carry)
-        t0 = time.perf_counter()
-        carry = step(carry)
-        jax.block_until_ready(carry)
-        n[name] = max(1, int(seconds / repeats / max(time.perf_counter() - t0, 1e-6)))
-        carries[name] = carry
-    rates = {name: [] for name in steps}
-    for _ in range(repeats):
-        for name, (step, _) in steps.items():
-            carry = carries[name]
-            t0 = time.perf_counter()
-            for _ in range(n[name]):
-                carry = step(carry)
-            jax.block_until_ready(carry)
-            rates[name].append(n[name] / (time.perf_counter() - t0))
-            carries[name] = carry
-    return {name: statistics.median(r) for name, r in rates.items()}
-
-
 def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7) -> list[dict]:
     """[{impl, batch, updates_per_s}] for our SAC and, when importable, brax's, on the same sizes,
     timed in alternating windows; our rows carry `ratio_vs_brax` when brax ran."""
@@ -142,12 +118,10 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7) -> li
             steps["brax"] = _brax_step(b)
         except ImportError:
             pass
-        rates = _interleaved(steps, seconds, repeats)
-        row = {"impl": "gtsjax", "batch": b, "updates_per_s": round(rates["gtsjax"], 2)}
+        rates = interleaved_rates(steps, seconds, repeats)
+        out.append({"impl": "gtsjax", "batch": b, "updates_per_s": round(rates["gtsjax"], 2)})
         if "brax" in rates:
-            row["ratio_vs_brax"] = round(rates["gtsjax"] / rates["brax"], 3)
-        out.append(row)
-        if "brax" in rates:
+            out[-1]["ratio_vs_brax"] = round(rates["gtsjax"] / rates["brax"], 3)
             out.append({"impl": "brax", "batch": b, "updates_per_s": round(rates["brax"], 2)})
     return out
 

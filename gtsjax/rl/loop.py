@@ -180,8 +180,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                         summary["best_clean_lap_at_s"] = round(elapsed, 1)
                         # Kept so the claim can be re-checked: the policy that drove that lap.
                         save_policy(out, ts.learner.actor_params, ts.norm,
-                                    dict(meta, elapsed_s=elapsed, transitions=int(ts.transitions),
-                                         eval=last_eval), name=BEST_CLEAN)
+                                    dict(_run_meta(meta, ts, elapsed), eval=last_eval), name=BEST_CLEAN)
                 if last_eval["lap_time_s"] is not None:
                     if summary["time_to_first_lap_s"] is None:
                         summary["time_to_first_lap_s"] = round(elapsed, 1)
@@ -216,8 +215,12 @@ def _pparams(ts: TrainState):
     return {"actor": ts.learner.actor_params, "norm": ts.norm}
 
 
+def _run_meta(meta: dict, ts: TrainState, elapsed: float) -> dict:
+    return dict(meta, elapsed_s=elapsed, transitions=int(ts.transitions))
+
+
 def _save(out: Path, ts: TrainState, meta: dict, elapsed: float):
-    m = dict(meta, elapsed_s=elapsed, transitions=int(ts.transitions))
+    m = _run_meta(meta, ts, elapsed)
     checkpoint.save(out / CKPT, ts, metadata=m)
     save_policy(out, ts.learner.actor_params, ts.norm, m)
 
