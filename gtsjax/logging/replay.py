@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from gtsjax import atomic
 from gtsjax.logging.mcap_io import CAR_HEIGHT, RecordedLog
 
 TRAIL_S = 15.0
@@ -382,6 +383,5 @@ def export_html(log: RecordedLog, path, stride: int = 2) -> int:
         html = rec.as_html()
     finally:
         server.stop()
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(html)
+    atomic.write_text(path, html)
     return len(html.encode("utf-8"))

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -32,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.interpolate import CubicSpline
 
+from gtsjax.atomic import atomic_path
 from gtsjax.track.geometry import Track
 
 CACHE_VERSION = 1
@@ -191,11 +191,9 @@ def _load_cached(path: Path, n: int) -> RacingLine | None:
 
 def _save_cached(path: Path, line: RacingLine) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-        with os.fdopen(fd, "wb") as f:
+        # A file object, so np.savez does not append ".npz" to the temporary name.
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, **{k: np.asarray(v) for k, v in line._asdict().items()})
-        os.replace(tmp, path)
     except OSError:
         pass  # a read-only home is no reason to fail; the line is simply recomputed next time
 

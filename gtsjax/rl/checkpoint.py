@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zlib
 from typing import Any
 
@@ -27,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 import safetensors
 import safetensors.numpy
+
+from gtsjax.atomic import atomic_path
 
 FORMAT_VERSION = "1"
 
@@ -93,29 +94,8 @@ def save(path: str | os.PathLike, tree, metadata: dict | None = None) -> None:
         raise CheckpointError(f"{path}: metadata is not JSON-serialisable: {e}") from None
     meta = {"gtsjax_checkpoint": FORMAT_VERSION, "leaves": json.dumps(records), "treedef": str(treedef), "user": user}
 
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
-    os.close(fd)
-    try:
+    with atomic_path(path, durable=True) as tmp:
         _save_file(tensors, tmp, meta)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:
-        dfd = os.open(d, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass  # directories cannot be fsynced on some filesystems
 
 
 def _read(path: str) -> tuple[dict, dict]:

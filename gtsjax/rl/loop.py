@@ -18,7 +18,6 @@ import csv
 import dataclasses
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gtsjax import atomic
 from gtsjax.curriculum import Stage, stage_params
 from gtsjax.evaluation import time_trial
 from gtsjax.rl import checkpoint
@@ -53,12 +53,6 @@ def _stage_at(stages, transitions):
         if transitions < acc:
             return i
     return len(stages) - 1
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -110,7 +104,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     else:
         ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
         elapsed0 = 0.0
-    _atomic_write_text(out / "config.json", json.dumps(meta, indent=2))
+    atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
     from tensorboardX import SummaryWriter
 
@@ -187,7 +181,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                         summary["first_lap_s"] = last_eval["lap_time_s"]
                     b = summary["best_eval_lap_s"]
                     summary["best_eval_lap_s"] = last_eval["lap_time_s"] if b is None else min(b, last_eval["lap_time_s"])
-                _atomic_write_text(out / "eval.json", json.dumps(last_eval, indent=2))
+                atomic.write_text(out / "eval.json", json.dumps(last_eval, indent=2))
             writer.writerow({k: row.get(k) for k in fields})
             csv_f.flush()
             for k, v in row.items():

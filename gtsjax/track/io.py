@@ -20,12 +20,11 @@ boundary self-intersection (a track too tight for its width, a bad GPS trace) is
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from gtsjax.atomic import atomic_path
 from gtsjax.track.geometry import Track, TrackError, make_track
 
 COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
@@ -239,18 +238,7 @@ def save_csv(track_or_arrays, path) -> None:
         xy, w_right, w_left = (np.asarray(a, np.float64) for a in track_or_arrays)
     xy = xy.reshape(-1, 2)
     data = np.column_stack([xy, w_right.reshape(-1), w_left.reshape(-1)])
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write("# " + ",".join(COLUMNS) + "\n")
-            for row in data:
-                f.write(",".join(f"{v:.6f}" for v in row) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write("# " + ",".join(COLUMNS) + "\n")
+        for row in data:
+            f.write(",".join(f"{v:.6f}" for v in row) + "\n")

@@ -1,0 +1,36 @@
+"""benchmarks/wall_contacts.py: contact steps are grouped into contacts and places correctly."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+_spec = importlib.util.spec_from_file_location(
+    "wall_contacts", Path(__file__).resolve().parents[1] / "benchmarks" / "wall_contacts.py")
+wall_contacts = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(wall_contacts)
+
+
+def test_contact_steps_group_by_place_and_name_the_outer_wall():
+    T, C = 12, 2
+    s = np.tile(np.arange(T, dtype=float)[:, None] * 10.0, (1, C))  # 10 m per step
+    s[:, 1] += 1000.0  # car 1 is elsewhere on the lap
+    hit = np.zeros((T, C), bool)
+    hit[2:5, 0] = True  # one contact of 3 steps at s = 20 m
+    hit[7, 0] = True  # a second one 50 m later: same place (within 60 m)
+    hit[3, 1] = True  # car 1: one step at s = 1030 m
+    kappa = np.full((T, C), 0.01)  # left-hand bend, R = 100 m
+    d = np.where(np.arange(C) == 0, -4.0, 4.0)[None, :].repeat(T, 0)  # car 0 right (outer), car 1 left (inner)
+    v = np.full((T, C), 40.0)
+    a_lat = np.full((T, C), 19.62)
+    out = wall_contacts.places(None, s, d, hit, v, kappa, a_lat)
+    assert [p["s_m"] for p in out] == [20.0, 1030.0]
+    assert [(p["contacts"], p["steps"], p["wall"]) for p in out] == [(2, 4, "outer"), (1, 1, "inner")]
+    assert out[0]["speed_kmh"] == 144.0 and out[0]["radius_m"] == 100.0 and out[0]["lat_acc_g"] == 2.0
+
+
+def test_a_contact_on_a_straight_names_the_side_and_no_radius():
+    s = np.array([[0.0], [10.0]])
+    out = wall_contacts.places(None, s, np.ones((2, 1)), np.array([[True], [False]]),
+                               np.full((2, 1), 30.0), np.zeros((2, 1)), np.zeros((2, 1)))
+    assert out[0]["radius_m"] is None and out[0]["wall"] == "left"
