@@ -15,6 +15,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--out", default="learning_curves.png")
+    ap.add_argument("--ai", type=float, default=None, help="draw the built-in AI's lap time (s)")
     a = ap.parse_args()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     names = [Path(r).name for r in a.runs]
@@ -26,10 +27,17 @@ def main():
         ax1.plot(x, [float(r["reward"]) for r in rows], label=label)
         ev = [(int(r["transitions"]), float(r["eval_lap_s"])) for r in rows if r["eval_lap_s"]]
         if ev:
-            ax2.plot(*zip(*ev), "o-", label=label)
+            (line,) = ax2.plot(*zip(*ev), ".-", lw=0.8, label=label)
+            # Laps without wall contact (the criterion) as large markers.
+            clean = [(int(r["transitions"]), float(r["eval_clean_lap_s"])) for r in rows
+                     if r.get("eval_clean_lap_s")]
+            if clean:
+                ax2.plot(*zip(*clean), "*", ms=10, c=line.get_color(), mec="k", label=f"{label} clean lap")
         for i in range(1, len(rows)):
             if rows[i]["stage"] != rows[i - 1]["stage"]:
                 ax1.axvline(x[i], ls="--", c="r", lw=0.8)
+    if a.ai:
+        ax2.axhline(a.ai, c="k", ls=":", lw=1, label=f"built-in AI {a.ai:.2f} s")
     ax1.set(xlabel="transitions", ylabel="mean reward / step")
     ax2.set(xlabel="transitions", ylabel="evaluated flying lap (s)")
     ax1.legend(), ax2.legend()

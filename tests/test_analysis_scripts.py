@@ -1,4 +1,4 @@
-"""benchmarks/wall_contacts.py: contact steps are grouped into contacts and places correctly."""
+"""The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls) and policy_noise."""
 
 import importlib.util
 from pathlib import Path
@@ -34,3 +34,20 @@ def test_a_contact_on_a_straight_names_the_side_and_no_radius():
     out = wall_contacts.places(None, s, np.ones((2, 1)), np.array([[True], [False]]),
                                np.full((2, 1), 30.0), np.zeros((2, 1)), np.zeros((2, 1)))
     assert out[0]["radius_m"] is None and out[0]["wall"] == "left"
+
+
+_spec2 = importlib.util.spec_from_file_location(
+    "policy_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "policy_noise.py")
+policy_noise = importlib.util.module_from_spec(_spec2)
+_spec2.loader.exec_module(policy_noise)
+
+
+def test_policy_noise_stats_see_a_saturated_throttle():
+    mean = np.array([[0.1, 3.0], [-0.1, 3.0], [0.0, 2.0]])
+    std = np.array([[0.05, 0.5], [0.07, 0.5], [0.06, 0.4]])
+    steer, throttle = policy_noise.stats(mean, std)
+    assert steer["action"] == "steer" and steer["median_std"] == 0.06 and steer["saturated_frac"] == 0.0
+    assert throttle["saturated_frac"] == round(2 / 3, 3)  # tanh(3) = 0.995 > 0.99, tanh(2) = 0.964
+    # -log(1 - tanh(3)^2) = 2 (log cosh 3) = 4.61 nats: a saturated throttle squashes away entropy.
+    assert throttle["median_squash_nats"] == round(2 * np.log(np.cosh(3.0)), 2)
+    assert steer["median_squash_nats"] == round(2 * np.log(np.cosh(0.1)), 2)
