@@ -32,3 +32,15 @@ def test_durable_write_is_complete(tmp_path):
         with open(tmp, "wb") as f:
             f.write(b"x" * 100_000)
     assert dest.read_bytes() == b"x" * 100_000
+
+
+def test_replaced_files_get_the_usual_permissions_not_0600(tmp_path):
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        dest = tmp_path / "config.json"
+        atomic.write_text(dest, "{}")
+        assert dest.stat().st_mode & 0o777 == 0o644
+    finally:
+        os.umask(umask)
