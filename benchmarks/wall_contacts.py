@@ -19,10 +19,10 @@ import json
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gtsjax.env import Env
+from gtsjax.evaluation import time_trial_params
 from gtsjax.rl.policy import load_policy
 from gtsjax.track import get_track
 from gtsjax.track import geometry as geo
@@ -34,10 +34,7 @@ def contact_steps(policy, track_name="expressway", cars=8, steps=2000, seed=7):
     apply, pp, _ = load_policy(policy)
     track = get_track(track_name)
     env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
-    params = env.default_params(track)
-    params = params.replace(max_steps=jnp.int32(steps + 10),
-                            scenario=params.scenario.replace(ego_speed=jnp.array([0.0, 0.0]),
-                                                             ego_lateral=jnp.float32(0.0)))
+    params = time_trial_params(env, track, steps)
 
     @jax.jit
     def run(key):

@@ -44,6 +44,16 @@ def _runner(env: Env, policy_apply, steps: int):
     return _RUNNERS[ck]
 
 
+def time_trial_params(env: Env, track, steps: int, params=None):
+    """The time trial's EnvParams: cars start at rest on the centre line and no episode ends
+    within `steps` steps."""
+    if params is None:
+        params = env.default_params(track)
+    return params.replace(max_steps=jnp.int32(steps + 10),
+                          scenario=params.scenario.replace(ego_speed=jnp.array([0.0, 0.0]),
+                                                           ego_lateral=jnp.float32(0.0)))
+
+
 def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps: float = 2.2,
                key=None, driver=None) -> dict:
     """Best flying lap of a policy alone on the track.
@@ -58,11 +68,7 @@ def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps:
     kw = {} if driver is None else {"driver": driver}
     env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, **kw)
     steps = int(math.ceil(laps * float(track.length) / 40.0 / 0.1))  # enough at 40 m/s average
-    if params is None:
-        params = env.default_params(track)
-    params = params.replace(max_steps=jnp.int32(steps + 10),
-                            scenario=params.scenario.replace(ego_speed=jnp.array([0.0, 0.0]),
-                                                             ego_lateral=jnp.float32(0.0)))
+    params = time_trial_params(env, track, steps, params)
     key = jax.random.key(12345) if key is None else key
     st, (lap_t, rho_w, _, speed, _, _, lap_w) = _runner(env, policy_apply, steps)(key, pparams, params)
     lap_t, lap_w = np.asarray(lap_t), np.asarray(lap_w)
