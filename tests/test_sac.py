@@ -1,6 +1,7 @@
 """SAC / TD3 learner: stable log-prob, hand-computed targets and losses, skip of non-finite updates,
 determinism, no recompiles, exploration reset, and a small learning smoke test."""
 
+import dataclasses
 import math
 
 import jax
@@ -181,6 +182,24 @@ def test_update_polyak_and_counters():
     changed = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
     assert changed(new.actor_params, state.actor_params) and changed(new.critic_params, state.critic_params)
     assert float(new.log_alpha) != float(state.log_alpha)
+
+
+@pytest.mark.parametrize("step, factor", [(0, 1.0), (5, 0.55), (10, 0.1), (40, 0.1)])
+def test_decaying_learning_rate_scales_the_actor_and_critic_steps_linearly(step, factor):
+    decay = dataclasses.replace(TINY, lr_end=1e-3, lr_decay_updates=10)  # lr 1e-2 -> 1e-3
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT).replace(step=jnp.int32(step))
+    b = make_batch(2)
+    const, _ = sac.sac_update(jax.random.key(1), state, b, TINY)
+    dec, _ = sac.sac_update(jax.random.key(1), state, b, decay)
+    assert float(sac.lr_factor(jnp.int32(step), decay)) == pytest.approx(factor, rel=1e-6)
+    for part in ("actor_params", "critic_params"):
+        for c, d, o in zip(*(jax.tree.leaves(getattr(x, part)) for x in (const, dec, state))):
+            np.testing.assert_allclose(np.asarray(d) - np.asarray(o), factor * (np.asarray(c) - np.asarray(o)),
+                                       rtol=1e-4, atol=1e-8)
+    # the temperature keeps its own, constant rate; the default config stays bit-identical
+    assert float(dec.log_alpha) == float(const.log_alpha)
+    same, _ = sac.sac_update(jax.random.key(1), state, b, dataclasses.replace(TINY, lr_end=1e-3))
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(same), jax.tree.leaves(const)))
 
 
 def test_scan_of_updates_equals_python_loop():

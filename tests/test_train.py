@@ -100,6 +100,9 @@ def test_a_stage_without_exploration_reset_keeps_the_temperature(tmp_path, monke
     (["--c-w", "0.01", "--curriculum", "agent3"], "sets the stage-1 weight"),
     (["--target-entropy", "-4", "--algo", "td3"], "SAC setting"),
     (["--target-entropy", "nan"], "finite number"),
+    (["--lr-end", "1e-4", "--algo", "td3"], "SAC setting"),
+    (["--lr-end", "0"], "--lr-end must be in (0"),
+    (["--lr-end", "0.5"], "--lr-end must be in (0"),
 ])
 def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, capsys, argv, msg):
     from gtsjax.cli import main
@@ -141,7 +144,21 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
     from gtsjax.rl.cli import _cfg
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
-                     target_entropy=-4.0)
+                     target_entropy=-4.0, lr_end=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     assert _cfg(Namespace(**{**vars(args), "target_entropy": None})).learner_config().target_entropy is None
+
+
+def test_lr_end_decays_over_the_updates_of_the_total_steps():
+    from argparse import Namespace
+
+    from gtsjax.rl.cli import _cfg
+
+    args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
+                     target_entropy=None, lr_end=1e-4)
+    cfg = _cfg(args)
+    lc = cfg.learner_config()
+    # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
+    assert (lc.lr_end, lc.lr_decay_updates) == (1e-4, 249_000)
+    assert _cfg(Namespace(**{**vars(args), "lr_end": None})).learner_config().lr_decay_updates == 0

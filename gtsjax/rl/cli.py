@@ -26,6 +26,9 @@ def register(sub):
                    help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
     t.add_argument("--target-entropy", type=float, default=None,
                    help="SAC entropy target (default: -2, minus the action dimension)")
+    t.add_argument("--lr-end", type=float, default=None,
+                   help="SAC: decay the actor/critic learning rate linearly to this over --total-steps "
+                        "(default: constant, as in the paper)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -77,6 +80,14 @@ def _cfg(args):
         if not math.isfinite(args.target_entropy):
             raise UserError(f"--target-entropy must be a finite number, got {args.target_entropy}")
         over["target_entropy"] = args.target_entropy
+    if args.lr_end is not None:
+        from gtsjax.cli import UserError
+
+        if (args.algo or cfg.algo) != "sac":
+            raise UserError("--lr-end is a SAC setting; this run uses TD3")
+        if not (math.isfinite(args.lr_end) and 0 < args.lr_end <= cfg.lr):
+            raise UserError(f"--lr-end must be in (0, lr = {cfg.lr}], got {args.lr_end}")
+        over["lr_end"] = args.lr_end
     return dataclasses.replace(cfg, **over)
 
 

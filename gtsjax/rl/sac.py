@@ -41,6 +41,11 @@ class SACConfig:
     """Adam learning rate of actor and critics (paper: 0.001)."""
     alpha_lr: float | None = None
     """Adam learning rate of log_alpha; None means `lr`."""
+    lr_end: float | None = None
+    """With `lr_decay_updates` > 0: the actor's and critics' learning rate falls linearly from `lr`
+    to `lr_end` over that many applied updates and then stays there (the temperature's does not)."""
+    lr_decay_updates: int = 0
+    """Length of the linear decay in applied updates; 0 keeps `lr` constant."""
     gamma: float = 0.99
     """Discount factor (paper: 0.99)."""
     tau: float = 0.005
@@ -79,6 +84,23 @@ class SACState:
 def _optimizers(config: SACConfig):
     alpha_lr = config.lr if config.alpha_lr is None else config.alpha_lr
     return optax.adam(config.lr), optax.adam(config.lr), optax.adam(alpha_lr)
+
+
+def lr_factor(step: jax.Array, config: SACConfig) -> jax.Array:
+    """() float32: the actor's and critics' learning rate at `step` applied updates, over `config.lr`."""
+    if config.lr_decay_updates <= 0 or config.lr_end is None:
+        return jnp.float32(1.0)
+    done = jnp.minimum(step.astype(jnp.float32) / config.lr_decay_updates, 1.0)
+    return 1.0 - (1.0 - config.lr_end / config.lr) * done
+
+
+def _decayed(updates, step, config: SACConfig):
+    # Adam's update is linear in its learning rate, so scaling the step of adam(lr) is adam(lr * f);
+    # the optimiser state keeps the layout of a constant-rate run (checkpoints stay compatible).
+    if config.lr_decay_updates <= 0 or config.lr_end is None:
+        return updates
+    f = lr_factor(step, config)
+    return jax.tree.map(lambda u: u * f, updates)
 
 
 def _target_entropy(config: SACConfig, act_dim: int) -> float:
@@ -193,9 +215,9 @@ def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACC
     (_, (lc, la, lal, aux)), (g_actor, g_critic, g_alpha) = jax.value_and_grad(total_loss, has_aux=True)(params)
 
     upd, actor_os = opt_a.update(g_actor, state.actor_opt_state, state.actor_params)
-    actor_p = optax.apply_updates(state.actor_params, upd)
+    actor_p = optax.apply_updates(state.actor_params, _decayed(upd, state.step, config))
     upd, critic_os = opt_c.update(g_critic, state.critic_opt_state, state.critic_params)
-    critic_p = optax.apply_updates(state.critic_params, upd)
+    critic_p = optax.apply_updates(state.critic_params, _decayed(upd, state.step, config))
     if config.learn_alpha:
         upd, alpha_os = opt_al.update(g_alpha, state.alpha_opt_state, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, upd)

@@ -43,6 +43,9 @@ class TrainConfig:
     """Actor / critic hidden layers (paper: 2 x 256 ReLU)."""
     lr: float = 1e-3
     """Learning rate (paper: 0.001)."""
+    lr_end: float | None = None
+    """SAC only: the actor's and critics' learning rate falls linearly from `lr` to this over
+    `total_steps` transitions (None: constant, as in the paper)."""
     gamma: float = 0.99
     """Discount (paper: 0.99)."""
     batch_size: int = 4096
@@ -77,11 +80,22 @@ class TrainConfig:
     def n_groups(self) -> int:
         return self.n_sims * self.n_egos
 
+    @property
+    def lr_decay_updates(self) -> int:
+        """Updates over which `lr` decays to `lr_end`: those of `total_steps` transitions (none
+        during the random start phase; `updates_per_step` per world step of n_groups transitions)."""
+        if self.lr_end is None:
+            return 0
+        return max(1, (self.total_steps - self.start_steps) // self.n_groups * self.updates_per_step)
+
     def learner_config(self):
+        if self.algo != "sac" and self.lr_end is not None:
+            raise ValueError("lr_end (a decaying learning rate) is implemented for SAC only")
         if self.algo == "sac":
             return SACConfig(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
                              batch_size=self.batch_size, init_alpha=self.init_alpha,
-                             reward_scale=self.reward_scale, target_entropy=self.target_entropy)
+                             reward_scale=self.reward_scale, target_entropy=self.target_entropy,
+                             lr_end=self.lr_end, lr_decay_updates=self.lr_decay_updates)
         if self.algo == "td3":
             return TD3Config(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
                              batch_size=self.batch_size, reward_scale=self.reward_scale)
