@@ -6,7 +6,8 @@
 # Environment: C_W=<weight> sets the wall-contact weight c_w of Eq. (1) (default: the paper's
 # 0.005); C_W_AFTER=<N:W> switches to c_w = W after N transitions; TARGET_ENTROPY=<H> sets SAC's
 # entropy target (default -2); LR_END=<lr> decays SAC's learning rate linearly to lr over the
-# preset's total steps (default: constant); OUT=<dir> the output folder
+# preset's total steps (default: constant); GREEDY=<N> lets N of the 16 cars act with the deterministic policy;
+# OUT=<dir> the output folder
 # (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once).
 set -euo pipefail
@@ -18,7 +19,7 @@ OUT=${OUT:-runs/learning}
 mkdir -p "$OUT"
 for s in $SEEDS; do
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy "$TARGET_ENTROPY"} \
-    ${LR_END:+--lr-end "$LR_END"} \
+    ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} \
     --minutes "$MIN" --no-progress > "$OUT/seed$s.log" 2>&1 &
   if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done

@@ -103,6 +103,8 @@ def test_a_stage_without_exploration_reset_keeps_the_temperature(tmp_path, monke
     (["--lr-end", "1e-4", "--algo", "td3"], "SAC setting"),
     (["--lr-end", "0"], "--lr-end must be in (0"),
     (["--lr-end", "0.5"], "--lr-end must be in (0"),
+    (["--greedy-egos", "8"], "--greedy-egos must be in [0, 8)"),
+    (["--greedy-egos", "-1"], "--greedy-egos must be in [0, 8)"),
 ])
 def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, capsys, argv, msg):
     from gtsjax.cli import main
@@ -144,7 +146,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
     from gtsjax.rl.cli import _cfg
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
-                     target_entropy=-4.0, lr_end=None)
+                     target_entropy=-4.0, lr_end=None, greedy_egos=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     assert _cfg(Namespace(**{**vars(args), "target_entropy": None})).learner_config().target_entropy is None
@@ -156,9 +158,26 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
     from gtsjax.rl.cli import _cfg
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
-                     target_entropy=None, lr_end=1e-4)
+                     target_entropy=None, lr_end=1e-4, greedy_egos=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
     assert (lc.lr_end, lc.lr_decay_updates) == (1e-4, 249_000)
     assert _cfg(Namespace(**{**vars(args), "lr_end": None})).learner_config().lr_decay_updates == 0
+
+
+def test_greedy_egos_store_the_deterministic_action_and_the_rest_explore(expressway):
+    cfg = dataclasses.replace(TINY, greedy_egos=2, start_steps=0)
+    env = make_env(cfg, expressway)
+    tr = Trainer(cfg, env)
+    params = stage_params(env, expressway, Stage("stage1", 100, "stage1"))
+    ts0 = tr.init(jax.random.key(0), params)
+    det = np.asarray(tr._act(jax.random.key(5), ts0.learner, ts0.norm(ts0.obs), True))
+    obs0 = np.asarray(ts0.obs)
+    ts, _ = tr.run_chunk(ts0, params)
+    first = np.asarray(ts.buffer.action[: env.n_groups])  # world step 1: before any update
+    np.testing.assert_array_equal(np.asarray(ts.buffer.obs[: env.n_groups]), obs0)
+    np.testing.assert_allclose(first[:2], det[:2], rtol=1e-6, atol=1e-7)
+    assert np.abs(first[2:] - det[2:]).min() > 1e-4  # the others sample around the mean
+    with pytest.raises(ValueError, match="greedy_egos"):
+        Trainer(dataclasses.replace(TINY, greedy_egos=env.n_groups), env)

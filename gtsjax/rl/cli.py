@@ -29,6 +29,8 @@ def register(sub):
     t.add_argument("--lr-end", type=float, default=None,
                    help="SAC: decay the actor/critic learning rate linearly to this over --total-steps "
                         "(default: constant, as in the paper)")
+    t.add_argument("--greedy-egos", type=int, default=None, metavar="N",
+                   help="N learning cars act with the deterministic policy (default 0: all explore)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -80,6 +82,13 @@ def _cfg(args):
         if not math.isfinite(args.target_entropy):
             raise UserError(f"--target-entropy must be a finite number, got {args.target_entropy}")
         over["target_entropy"] = args.target_entropy
+    if args.greedy_egos is not None:
+        from gtsjax.cli import UserError
+
+        if not 0 <= args.greedy_egos < cfg.n_groups:
+            raise UserError(f"--greedy-egos must be in [0, {cfg.n_groups}) (the preset's learning cars), "
+                            f"got {args.greedy_egos}")
+        over["greedy_egos"] = args.greedy_egos
     if args.lr_end is not None:
         from gtsjax.cli import UserError
 

@@ -54,6 +54,11 @@ class TrainConfig:
     """FIFO replay capacity (paper: 1e6)."""
     start_steps: int = 40_000
     """Transitions with uniformly random actions before the policy acts (paper: 4e4)."""
+    greedy_egos: int = 0
+    """Learning cars that act with the deterministic policy (SAC: the mean action; TD3: without
+    exploration noise) once the random start phase is over, so that the buffer also holds the
+    states the evaluated policy visits (per-actor exploration levels, as in Ape-X). 0: every car
+    explores (the paper)."""
     updates_per_step: int = 1
     """Gradient updates per world step (one world step = n_sims * n_egos transitions)."""
     episode_steps: int = 1000
@@ -145,6 +150,8 @@ class Trainer:
         self.cfg = cfg
         self.env = env
         self.lcfg = cfg.learner_config()
+        if not 0 <= cfg.greedy_egos < env.n_groups:
+            raise ValueError(f"greedy_egos must be in [0, {env.n_groups}) (the learning cars), got {cfg.greedy_egos}")
         self.scale = jnp.asarray(self.lcfg.action_scale, jnp.float32)
         if cfg.algo == "sac":
             self._init, self._update, self._act = sac_init, sac_update_unjitted, sac_act
@@ -208,6 +215,9 @@ class Trainer:
             learner, buffer, st, obs, key, n = carry
             key, k_pol, k_rand, k_env, k_upd = jax.random.split(key, 5)
             a_pol = self._act(k_pol, learner, ts.norm(obs), False)
+            if cfg.greedy_egos:
+                a_det = self._act(k_pol, learner, ts.norm(obs), True)
+                a_pol = jnp.where((jnp.arange(G) < cfg.greedy_egos)[:, None], a_det, a_pol)
             a_rand = jax.random.uniform(k_rand, (G, 2), minval=-1.0, maxval=1.0)
             a = jnp.where(n < cfg.start_steps, a_rand, a_pol)
             st, obs2, rew, term, trunc, info = env.step(k_env, st, nets.to_env_action(a, self.scale), params)
