@@ -3,11 +3,11 @@
 # then evaluation. Usage: benchmarks/learning.sh [minutes] [seeds...]
 # Each run's metrics.csv gives the wall-clock time to the first completed lap (eval_lap_s first
 # non-empty) and to beating the AI; benchmarks/summarise_learning.py prints the table.
-# Environment: C_W=<weight> sets the wall-contact weight c_w of Eq. (1) (default: the paper's
-# 0.005); C_W_AFTER=<N:W> switches to c_w = W after N transitions; TARGET_ENTROPY=<H> sets SAC's
-# entropy target (default -2); LR_END=<lr> decays SAC's learning rate linearly to lr over the
-# preset's total steps (default: constant); GREEDY=<N> lets N of the 16 cars act with the deterministic policy;
-# OUT=<dir> the output folder
+# Environment (each unset: the cpu preset's value): C_W=<weight> sets the stage-1 wall-contact
+# weight c_w of Eq. (1) (preset 0.02, paper 0.005); C_W_AFTER=<N:W> switches to c_w = W after N
+# transitions; TARGET_ENTROPY=<H> sets SAC's entropy target (preset -4; -2 is the usual -act_dim);
+# LR_END=<lr> decays SAC's learning rate linearly to lr over the preset's total steps (preset:
+# constant); GREEDY=<N> lets N of the 16 cars act with the deterministic policy (preset 4); OUT=<dir> the output folder
 # (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once).
 set -euo pipefail

@@ -15,3 +15,8 @@ MINUTES=${MINUTES:-30}
 # then the evaluation: best flying lap against the built-in AI and the QSS lap.
 gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" "$@"
 gtsjax eval "$OUT" --json
+# The snapshot of the fastest clean lap of the training evaluations (if one was driven), evaluated
+# from other starts: the policy that the learning target is about (docs/results.md).
+if [ -f "$OUT/policy_best_clean.safetensors" ]; then
+  gtsjax eval "$OUT/policy_best_clean.safetensors" --json
+fi

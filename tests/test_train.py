@@ -149,7 +149,10 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
                      target_entropy=-4.0, lr_end=None, greedy_egos=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
-    assert _cfg(Namespace(**{**vars(args), "target_entropy": None})).learner_config().target_entropy is None
+    # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
+    assert _cfg(Namespace(**{**vars(args), "target_entropy": None})).learner_config().target_entropy == -4.0
+    paper = Namespace(**{**vars(args), "preset": "paper", "target_entropy": None})
+    assert _cfg(paper).learner_config().target_entropy is None
 
 
 def test_lr_end_decays_over_the_updates_of_the_total_steps():
@@ -181,3 +184,27 @@ def test_greedy_egos_store_the_deterministic_action_and_the_rest_explore(express
     assert np.abs(first[2:] - det[2:]).min() > 1e-4  # the others sample around the mean
     with pytest.raises(ValueError, match="greedy_egos"):
         Trainer(dataclasses.replace(TINY, greedy_egos=env.n_groups), env)
+
+
+def test_the_cpu_preset_trains_stage1_with_its_own_wall_weight_and_the_paper_preset_with_the_papers(
+        tmp_path, monkeypatch):
+    from argparse import Namespace
+
+    from gtsjax.rl.cli import _wall_weight_stages
+
+    assert (PRESETS["cpu"].stage1_c_w, PRESETS["paper"].stage1_c_w) == (0.02, 0.005)
+    ns = Namespace(c_w=None, c_w_after="1000:0.05", curriculum="none")
+    first, late = _wall_weight_stages(ns, PRESETS["cpu"])
+    assert (first.c_w, late.c_w, first.transitions) == (0.02, 0.05, 1000)
+    assert _wall_weight_stages(Namespace(**{**vars(ns), "c_w_after": None}), PRESETS["cpu"]) is None
+    # without --c-w flags, train()'s own default stage carries the preset's weight
+    import gtsjax.rl.loop as loop
+
+    seen = []
+    real = loop.stage_params
+    monkeypatch.setattr(loop, "stage_params", lambda env, track, st, *a, **k: seen.append(st.c_w) or real(env, track, st, *a, **k))
+    from gtsjax.track import get_track
+
+    loop.train(dataclasses.replace(TINY, stage1_c_w=0.03), get_track("procedural:1"), tmp_path,
+               progress=False, max_chunks=1, log=lambda *a: None)
+    assert seen and set(seen) == {0.03}

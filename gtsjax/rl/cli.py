@@ -21,7 +21,8 @@ def register(sub):
     t.add_argument("--curriculum", choices=["none", "agent1", "agent2", "agent3", "standard"],
                    default="none", help="paper curriculum (stage lengths split total-steps 1:1:1)")
     t.add_argument("--c-w", type=float, default=None,
-                   help="wall-contact weight c_w of Eq. (1) for stage-1 training (paper and default: 0.005)")
+                   help="wall-contact weight c_w of Eq. (1) for stage-1 training (default: the preset's; "
+                        "paper 0.005, cpu preset 0.02)")
     t.add_argument("--c-w-after", default=None, metavar="N:W",
                    help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
     t.add_argument("--target-entropy", type=float, default=None,
@@ -100,8 +101,9 @@ def _cfg(args):
     return dataclasses.replace(cfg, **over)
 
 
-def _wall_weight_stages(args, total: int):
+def _wall_weight_stages(args, cfg):
     """Stage-1 stages from --c-w / --c-w-after, or None when neither is given."""
+    total = cfg.total_steps
     if args.c_w is None and args.c_w_after is None:
         return None
     import dataclasses
@@ -114,7 +116,7 @@ def _wall_weight_stages(args, total: int):
                         "the paper's weights")
     if args.c_w is not None and not args.c_w >= 0:
         raise UserError(f"--c-w must be >= 0, got {args.c_w}")
-    first = Stage("stage1", total, "stage1")  # the paper's c_w unless --c-w
+    first = Stage("stage1", total, "stage1", c_w=cfg.stage1_c_w)  # the preset's c_w unless --c-w
     if args.c_w is not None:
         first = dataclasses.replace(first, c_w=args.c_w)
     if args.c_w_after is None:
@@ -147,7 +149,7 @@ def cmd_train(args):
         stages = paper_curriculum(cfg.total_steps // 2, cfg.total_steps - cfg.total_steps // 2, agent=1)
     elif args.curriculum in ("agent2", "agent3"):
         stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
-    stages = _wall_weight_stages(args, cfg.total_steps) or stages
+    stages = _wall_weight_stages(args, cfg) or stages
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)

@@ -65,7 +65,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stages = list(stages) if stages else [Stage("stage1", cfg.total_steps, "stage1")]
+    stages = list(stages) if stages else [Stage("stage1", cfg.total_steps, "stage1", c_w=cfg.stage1_c_w)]
     total = sum(s.transitions for s in stages)
     env = make_env(cfg, track)
     trainer = Trainer(cfg, env)

@@ -54,6 +54,9 @@ class TrainConfig:
     """FIFO replay capacity (paper: 1e6)."""
     start_steps: int = 40_000
     """Transitions with uniformly random actions before the policy acts (paper: 4e4)."""
+    stage1_c_w: float = 0.005
+    """c_w of Eq. (1) for stage-1 training without a curriculum (paper: 0.005; a curriculum
+    keeps the paper's weights)."""
     greedy_egos: int = 0
     """Learning cars that act with the deterministic policy (SAC: the mean action; TD3: without
     exploration noise) once the random start phase is over, so that the buffer also holds the
@@ -112,10 +115,12 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     # Sized to learn quickly on 2 CPU cores: fewer cars and a smaller batch so that updates are
     # cheap, more updates per transition, a shorter random phase (docs/training.md).
+    # The last three settings are the learning benchmark's best (docs/results.md): a 4x wall
+    # weight, a lower entropy target and 4 of the 16 cars driving the noise-free policy.
     "cpu": TrainConfig(n_sims=1, n_egos=16, n_opponents=0, batch_size=256, buffer_size=300_000,
                        start_steps=8_000, updates_per_step=2, chunk_steps=250,
                        total_steps=2_000_000, eval_every_chunks=4, init_alpha=0.2,
-                       reward_scale=0.1),
+                       reward_scale=0.1, stage1_c_w=0.02, target_entropy=-4.0, greedy_egos=4),
     # A tiny run for smoke tests.
     "smoke": TrainConfig(n_sims=1, n_egos=8, n_opponents=0, hidden=(64, 64), batch_size=128,
                          buffer_size=20_000, start_steps=800, updates_per_step=1, chunk_steps=50,
