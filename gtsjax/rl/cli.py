@@ -26,12 +26,13 @@ def register(sub):
     t.add_argument("--c-w-after", default=None, metavar="N:W",
                    help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
     t.add_argument("--target-entropy", type=float, default=None,
-                   help="SAC entropy target (default: -2, minus the action dimension)")
+                   help="SAC entropy target (default: the preset's; cpu -4, paper -2 = minus the action dimension)")
     t.add_argument("--lr-end", type=float, default=None,
                    help="SAC: decay the actor/critic learning rate linearly to this over --total-steps "
                         "(default: constant, as in the paper)")
     t.add_argument("--greedy-egos", type=int, default=None, metavar="N",
-                   help="N learning cars act with the deterministic policy (default 0: all explore)")
+                   help="N learning cars act with the deterministic policy (default: the preset's; cpu 4, "
+                        "paper 0 = all explore)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
