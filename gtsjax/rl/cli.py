@@ -64,9 +64,11 @@ def _positive(args, *names):
 
 
 def _cfg(args):
+    from gtsjax.cli import UserError
     from gtsjax.rl.train import PRESETS
 
     cfg = PRESETS[args.preset]
+    sac = (args.algo or cfg.algo) == "sac"
     over = {}
     if args.algo:
         over["algo"] = args.algo
@@ -77,24 +79,18 @@ def _cfg(args):
     if args.curriculum != "none":
         over["n_opponents"] = max(cfg.n_opponents, 1)
     if args.target_entropy is not None:
-        from gtsjax.cli import UserError
-
-        if (args.algo or cfg.algo) != "sac":
+        if not sac:
             raise UserError("--target-entropy is a SAC setting; this run uses TD3")
         if not math.isfinite(args.target_entropy):
             raise UserError(f"--target-entropy must be a finite number, got {args.target_entropy}")
         over["target_entropy"] = args.target_entropy
     if args.greedy_egos is not None:
-        from gtsjax.cli import UserError
-
         if not 0 <= args.greedy_egos < cfg.n_groups:
             raise UserError(f"--greedy-egos must be in [0, {cfg.n_groups}) (the preset's learning cars), "
                             f"got {args.greedy_egos}")
         over["greedy_egos"] = args.greedy_egos
     if args.lr_end is not None:
-        from gtsjax.cli import UserError
-
-        if (args.algo or cfg.algo) != "sac":
+        if not sac:
             raise UserError("--lr-end is a SAC setting; this run uses TD3")
         if not (math.isfinite(args.lr_end) and 0 < args.lr_end <= cfg.lr):
             raise UserError(f"--lr-end must be in (0, lr = {cfg.lr}], got {args.lr_end}")

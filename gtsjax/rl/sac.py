@@ -86,9 +86,13 @@ def _optimizers(config: SACConfig):
     return optax.adam(config.lr), optax.adam(config.lr), optax.adam(alpha_lr)
 
 
+def _lr_decays(config: SACConfig) -> bool:
+    return config.lr_decay_updates > 0 and config.lr_end is not None
+
+
 def lr_factor(step: jax.Array, config: SACConfig) -> jax.Array:
     """() float32: the actor's and critics' learning rate at `step` applied updates, over `config.lr`."""
-    if config.lr_decay_updates <= 0 or config.lr_end is None:
+    if not _lr_decays(config):
         return jnp.float32(1.0)
     done = jnp.minimum(step.astype(jnp.float32) / config.lr_decay_updates, 1.0)
     return 1.0 - (1.0 - config.lr_end / config.lr) * done
@@ -97,7 +101,7 @@ def lr_factor(step: jax.Array, config: SACConfig) -> jax.Array:
 def _decayed(updates, step, config: SACConfig):
     # Adam's update is linear in its learning rate, so scaling the step of adam(lr) is adam(lr * f);
     # the optimiser state keeps the layout of a constant-rate run (checkpoints stay compatible).
-    if config.lr_decay_updates <= 0 or config.lr_end is None:
+    if not _lr_decays(config):
         return updates
     f = lr_factor(step, config)
     return jax.tree.map(lambda u: u * f, updates)

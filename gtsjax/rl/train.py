@@ -219,10 +219,10 @@ class Trainer:
         def body(carry, _):
             learner, buffer, st, obs, key, n = carry
             key, k_pol, k_rand, k_env, k_upd = jax.random.split(key, 5)
-            a_pol = self._act(k_pol, learner, ts.norm(obs), False)
-            if cfg.greedy_egos:
-                a_det = self._act(k_pol, learner, ts.norm(obs), True)
-                a_pol = jnp.where((jnp.arange(G) < cfg.greedy_egos)[:, None], a_det, a_pol)
+            # The act functions take a traced (broadcasting) `deterministic`: one actor pass serves
+            # the greedy cars (mean action) and the exploring ones.
+            greedy = (jnp.arange(G) < cfg.greedy_egos)[:, None] if cfg.greedy_egos else False
+            a_pol = self._act(k_pol, learner, ts.norm(obs), greedy)
             a_rand = jax.random.uniform(k_rand, (G, 2), minval=-1.0, maxval=1.0)
             a = jnp.where(n < cfg.start_steps, a_rand, a_pol)
             st, obs2, rew, term, trunc, info = env.step(k_env, st, nets.to_env_action(a, self.scale), params)
