@@ -26,6 +26,8 @@ def summarise(root: Path, ai_lap: float | None):
                      "train_s": float(m[-1]["elapsed_s"]) if m else 0,
                      "time_to_first_lap_s": first, "time_to_beat_ai_clean_s": beat,
                      "time_to_beat_ai_s": beat_any,
+                     "evals": len(evals),
+                     "clean_evals_faster_than_ai": sum(1 for c in cleans if ai_lap and c < ai_lap),
                      "best_eval_lap_s": min((e[1] for e in evals), default=None),
                      "best_eval_clean_lap_s": min(cleans, default=None),
                      "best_clean_policy_reeval": {k: best_clean_final.get(k) for k in (
