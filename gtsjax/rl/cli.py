@@ -107,13 +107,14 @@ def _wall_weight_stages(args, cfg):
 
     from gtsjax.cli import UserError
     from gtsjax.curriculum import Stage
+    from gtsjax.rl.loop import stage1_only
 
     if args.curriculum != "none":
         raise UserError("--c-w / --c-w-after: each sets the stage-1 weight; a --curriculum carries "
                         "the paper's weights")
     if args.c_w is not None and not args.c_w >= 0:
         raise UserError(f"--c-w must be >= 0, got {args.c_w}")
-    first = Stage("stage1", total, "stage1", c_w=cfg.stage1_c_w)  # the preset's c_w unless --c-w
+    first = stage1_only(cfg)  # the preset's c_w unless --c-w
     if args.c_w is not None:
         first = dataclasses.replace(first, c_w=args.c_w)
     if args.c_w_after is None:

@@ -55,6 +55,11 @@ def _stage_at(stages, transitions):
     return len(stages) - 1
 
 
+def stage1_only(cfg: TrainConfig) -> Stage:
+    """The run without a curriculum: stage 1 for cfg.total_steps at the preset's c_w."""
+    return Stage("stage1", cfg.total_steps, "stage1", c_w=cfg.stage1_c_w)
+
+
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
           max_chunks: int | None = None, log=print, time_limit_s: float | None = None,
           track_spec: str | None = None) -> dict:
@@ -65,7 +70,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stages = list(stages) if stages else [Stage("stage1", cfg.total_steps, "stage1", c_w=cfg.stage1_c_w)]
+    stages = list(stages) if stages else [stage1_only(cfg)]
     total = sum(s.transitions for s in stages)
     env = make_env(cfg, track)
     trainer = Trainer(cfg, env)
