@@ -104,7 +104,7 @@ def test_changing_traced_params_never_recompiles(expressway):
     state, _ = env.reset(jax.random.key(0), p1)
     act = jnp.zeros((2, 2))
     step(jax.random.key(1), state, act, p1)
-    p2 = env.default_params(expressway, scenario="stage2", reward=RewardParams.overtaking(0.01, 0.01))
+    p2 = env.default_params(expressway, scenario="stage2", reward=RewardParams.overtaking(0.01, 0.01, wall_margin=0.3))
     p2 = p2.replace(vehicle=p2.vehicle.replace(mu=jnp.float32(1.3)))
     step(jax.random.key(1), state, act, p2)
     assert step._cache_size() == 1
@@ -144,6 +144,38 @@ def test_wall_never_tunnelled_head_on_at_300_kmh(stadium):
         hit.append(np.asarray(info["rho_w"]))
     assert np.all(hit[0] == 1.0)
     assert np.all(np.isfinite(np.asarray(obs)))
+
+
+def test_wall_margin_charges_the_penalty_near_a_wall_but_the_contact_flags_stay_true(stadium):
+    from gtsjax.track import project_global
+
+    env = Env.for_track(stadium, n_sims=1, n_egos=3, n_opponents=0)
+    base = env.default_params(stadium)
+    state, _ = env.reset(jax.random.key(0), base)
+    half_w = 0.5 * float(base.vehicle.width)
+    # Mid bottom straight (tangent +x, left normal +y, 5 m each side), 20 m/s along it: 0.2 m
+    # from the left wall, 0.2 m from the right wall, and on the centre line.
+    y = jnp.array([-100.0 + 5.0 - half_w - 0.2, -100.0 - 5.0 + half_w + 0.2, -100.0])
+    pos = jnp.stack([jnp.zeros(3), y], -1)[:, None]
+    s, d, idx = project_global(stadium, pos)
+    state = state.replace(car=state.car.replace(pos=pos, yaw=jnp.zeros((3, 1)), vx=jnp.full((3, 1), 20.0),
+                                                vy=jnp.zeros((3, 1)), r=jnp.zeros((3, 1))), s=s, idx=idx)
+    act = jnp.zeros((3, 2))
+    step = jax.jit(env.step)
+    out = {}
+    for m in (0.0, 0.1, 0.3):
+        params = base.replace(reward=RewardParams.racing(c_w=0.005, wall_margin=m))
+        _, obs, r, _, _, info = step(jax.random.key(1), state, act, params)
+        out[m] = np.asarray(r)
+        np.testing.assert_array_equal(np.asarray(info["rho_w"]), 0.0)  # no contact: the true flag
+        np.testing.assert_array_equal(np.asarray(obs)[:, 80], 0.0)  # and the observed one
+        np.testing.assert_allclose(np.asarray(info["wall_clearance"]), [0.2, 0.2, 5.0 - half_w], atol=2e-3)
+        np.testing.assert_array_equal(np.asarray(info["rho_w_reward"]), [1.0, 1.0, 0.0] if m == 0.3 else 0.0)
+    assert step._cache_size() == 1
+    speed = np.asarray(info["speed"])
+    np.testing.assert_array_equal(out[0.1], out[0.0])  # 0.2 m is outside a 0.1 m margin
+    np.testing.assert_allclose(out[0.0] - out[0.3], [0.005 * speed[0] ** 2, 0.005 * speed[1] ** 2, 0.0],
+                               rtol=1e-5)
 
 
 def test_normalizer_zscores_features_and_minmax_scales_lidar(small):

@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from gtsjax.env.rewards import RewardParams, overtaking_reward, racing_reward
+from gtsjax.env.rewards import RewardParams, overtaking_reward, racing_reward, reward_wall_flag
 from gtsjax.track import wrap_progress
 
 L = 1000.0
@@ -13,6 +13,14 @@ def test_racing_reward_is_progress_minus_wall_penalty():
     # 8 m of progress at 40 m/s with a wall hit: 8 - 0.005 * 1600 = 0
     assert float(racing_reward(8.0, 1.0, 40.0, 0.005)) == np.float32(0.0)
     assert float(racing_reward(8.0, 0.0, 40.0, 0.005)) == 8.0
+
+
+def test_reward_wall_flag_is_contact_or_within_the_margin():
+    rho = jnp.array([0.0, 1.0, 0.0, 0.0, 1.0])
+    clear = jnp.array([0.29, 0.5, 0.31, -0.01, 0.0])
+    np.testing.assert_array_equal(np.asarray(reward_wall_flag(rho, clear, 0.3)), [1, 1, 0, 1, 1])
+    # margin 0: the paper's flag, whatever the clearance (even a rounding-negative one)
+    np.testing.assert_array_equal(np.asarray(reward_wall_flag(rho, clear, 0.0)), np.asarray(rho))
 
 
 def test_progress_across_start_finish_adds_not_jumps_back():

@@ -214,7 +214,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None)
+                     wall_friction=None, wall_margin=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -237,7 +237,7 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None)
+                     wall_friction=None, wall_margin=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
@@ -284,3 +284,27 @@ def test_the_cpu_preset_trains_stage1_with_its_own_wall_weight_and_the_paper_pre
     loop.train(dataclasses.replace(TINY, stage1_c_w=0.03), get_track("procedural:1"), tmp_path,
                progress=False, max_chunks=1, log=lambda *a: None)
     assert seen and set(seen) == {0.03}
+
+
+def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(tmp_path):
+    from gtsjax.cli import UserError, build_parser
+    from gtsjax.rl.cli import _cfg, _wall_weight_stages
+    from gtsjax.rl.loop import _jsonable, saved_stages, stage1_only
+
+    parsed = build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.3", "--c-w-after", "1000:0.06"])
+    cfg = _cfg(parsed)
+    assert cfg.stage1_wall_margin == 0.3 and PRESETS["cpu"].stage1_wall_margin == 0.0
+    first, late = _wall_weight_stages(parsed, cfg)  # a late weight change keeps the margin
+    assert (first.wall_margin, late.wall_margin, late.c_w) == (0.3, 0.3, 0.06)
+    from gtsjax.track import get_track
+
+    track = get_track("procedural:1")
+    assert float(stage_params(make_env(TINY, track), track, late).reward.wall_margin) == np.float32(0.3)
+    assert stage1_only(cfg).wall_margin == 0.3
+    for bad in (["--wall-margin", "-0.1"], ["--wall-margin", "nan"], ["--wall-margin", "0.3", "--curriculum", "agent3"]):
+        with pytest.raises(UserError, match="--wall-margin"):
+            _cfg(build_parser().parse_args(["train", "--out", "x", *bad]))
+    # stages saved before the field existed compare equal to today's defaults (resume works)
+    old = [{k: v for k, v in s.items() if k != "wall_margin"} for s in _jsonable([stage1_only(TINY)])]
+    assert saved_stages(old) == _jsonable([stage1_only(TINY)])
+    assert saved_stages(old) != _jsonable([stage1_only(cfg)])

@@ -44,6 +44,16 @@ def footprint_extent(yaw, nrm, p: VehicleParams):
     return 0.5 * p.length * jnp.abs(fn) + 0.5 * p.width * jnp.abs(ln)
 
 
+def wall_clearance(d, yaw, nrm, w_l, w_r, p: VehicleParams):
+    """Distance from the body's footprint to the nearer wall (negative: beyond it), m.
+
+    d, w_l, w_r: (...,) lateral offset and local widths of the CoG's foot point; nrm: (..., 2)
+    the centre line's left normal there (`project_frame`); yaw: (...,).
+    """
+    ext = footprint_extent(yaw, nrm, p)
+    return jnp.minimum(w_l - (d + ext), w_r + (d - ext))
+
+
 def wall_contact(track: Track, car: CarState, idx, p: VehicleParams):
     """Resolve contact of cars with both walls.
 

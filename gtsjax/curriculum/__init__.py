@@ -21,6 +21,8 @@ class Stage:
     name: label; transitions: how many transitions (all egos) this stage lasts;
     scenario: start configuration ('stage1', 'stage2', 'stage3', 'A', 'B');
     c_w, c_c, c_r, c_d: reward weights (c_c = c_r = 0 gives Eq. (1));
+    wall_margin: the wall penalty also applies within this distance of a wall, m (0: the paper's,
+    contact only; `RewardParams.wall_margin`);
     reset_exploration: re-initialise SAC's exploration term on entering this stage (the paper's
     rule at a curriculum switch; False for a mere reward-weight change within a stage).
     """
@@ -33,6 +35,7 @@ class Stage:
     c_r: float = 0.0
     c_d: float = 100.0
     reset_exploration: bool = True
+    wall_margin: float = 0.0
 
 
 def paper_curriculum(stage1: int, stage2: int, stage3: int = 0, agent: int = 3) -> list[Stage]:
@@ -54,6 +57,6 @@ def standard_sac(transitions: int) -> list[Stage]:
 def stage_params(env: Env, track, stage: Stage, driver_params=None, max_steps: int = 1000, vehicle=None):
     """EnvParams for a stage (same pytree structure for every stage of one env); `vehicle`: every
     car's parameters, the learning cars' and the opponents' (None: audi_tt_cup)."""
-    reward = RewardParams.overtaking(stage.c_w, stage.c_c, stage.c_r, stage.c_d)
+    reward = RewardParams.overtaking(stage.c_w, stage.c_c, stage.c_r, stage.c_d, stage.wall_margin)
     return env.default_params(track, scenario=stage.scenario, reward=reward, driver=driver_params,
                               max_steps=max_steps, vehicle=vehicle)

@@ -23,13 +23,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from gtsjax.contact import car_contact, footprint_corners, wall_contact
-from gtsjax.env.rewards import RewardParams, overtaking_reward
+from gtsjax.contact import car_contact, footprint_corners, wall_clearance, wall_contact
+from gtsjax.env.rewards import RewardParams, overtaking_reward, reward_wall_flag
 from gtsjax.opponents.ai import ai_driver, line_heading
 from gtsjax.opponents.scripted import DriverParams, default_driver_params
 from gtsjax.sensors import lidar
 from gtsjax.sensors.observation import CURV_TIMES, OBS_DIM
-from gtsjax.track.geometry import Track, index_at, interp_at, pose_at, project, wrap_progress
+from gtsjax.track.geometry import Track, index_at, interp_at, pose_at, project_frame, wrap_progress
 from gtsjax.vehicle.dynamics import CarState, substep
 from gtsjax.vehicle.params import VehicleParams, audi_tt_cup
 
@@ -269,7 +269,9 @@ class Env:
         car = jax.tree_util.tree_map(
             lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 2)), a, b), car, state.car)
         idx = jnp.where(active, idx, state.idx)
-        s_new, _, idx = project(tr, car.pos, idx, window=2)
+        s_new, d_new, idx, nrm, w_l, w_r = project_frame(tr, car.pos, idx, window=2)
+        # The ego's footprint-to-wall distance at the step's end (the reward's wall margin).
+        clearance = wall_clearance(d_new[:, 0], car.yaw[:, 0], nrm[:, 0], w_l[:, 0], w_r[:, 0], vp)
         ds = wrap_progress(s_new - state.s, tr.length) * active
         rho_w = (wall_n > 0).astype(jnp.float32)
         rho_c = (car_n > 0).astype(jnp.float32)
@@ -308,8 +310,9 @@ class Env:
         obs = self._observe(new_state, params, acc_b)
 
         speed = car.speed[:, 0]
+        rho_w_reward = reward_wall_flag(rho_w[:, 0], clearance, params.reward.wall_margin)
         reward, term = overtaking_reward(
-            ds[:, 0], rho_w[:, 0], rho_c[:, 0], speed, s_new[:, 0], s_new[:, 1:], ds[:, 1:],
+            ds[:, 0], rho_w_reward, rho_c[:, 0], speed, s_new[:, 0], s_new[:, 1:], ds[:, 1:],
             active[:, 1:].astype(jnp.float32), tr.length, params.reward)
 
         truncated = new_state.t >= params.max_steps
@@ -323,6 +326,8 @@ class Env:
             "speed": speed,
             "rho_w": rho_w[:, 0],
             "rho_c": rho_c[:, 0],
+            "rho_w_reward": rho_w_reward,  # rho_w as the reward charged it (wall margin)
+            "wall_clearance": clearance,  # m, footprint to the nearer wall at the step's end
             "overtake_term": term,
             "wall_time": new_state.wall_time[:, 0],
             "car_time": new_state.car_time[:, 0],

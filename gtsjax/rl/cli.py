@@ -25,6 +25,9 @@ def register(sub):
                         "paper 0.005, cpu preset 0.02)")
     t.add_argument("--c-w-after", default=None, metavar="N:W",
                    help="stage-1 training: from transition N on, use c_w = W (no exploration reset)")
+    t.add_argument("--wall-margin", type=float, default=None, metavar="M",
+                   help="stage-1 training: charge Eq. (1)'s wall penalty also when the car ends a step "
+                        "closer than M metres to a wall (default: the preset's; paper 0 = contact only)")
     t.add_argument("--target-entropy", default=None, metavar="H | H_STEER,H_THROTTLE",
                    help="SAC entropy target (default: the preset's; cpu -4, paper -2 = minus the action "
                         "dimension); two comma-separated values give the steering and the throttle/brake "
@@ -114,6 +117,12 @@ def _cfg(args):
         if not (math.isfinite(args.lr_end) and 0 < args.lr_end <= cfg.lr):
             raise UserError(f"--lr-end must be in (0, lr = {cfg.lr}], got {args.lr_end}")
         over["lr_end"] = args.lr_end
+    if args.wall_margin is not None:
+        if args.curriculum != "none":
+            raise UserError("--wall-margin sets the stage-1 reward; a --curriculum carries the paper's")
+        if not (math.isfinite(args.wall_margin) and args.wall_margin >= 0):
+            raise UserError(f"--wall-margin must be a finite number >= 0 (metres), got {args.wall_margin}")
+        over["stage1_wall_margin"] = args.wall_margin
     if args.wall_friction is not None:
         if not (math.isfinite(args.wall_friction) and args.wall_friction >= 0):
             raise UserError(f"--wall-friction must be a finite number >= 0, got {args.wall_friction}")
@@ -150,7 +159,8 @@ def _wall_weight_stages(args, cfg):
     if not (0 < n_after < total and w_after >= 0):
         raise UserError(f"--c-w-after: need 0 < N < total steps ({total}) and W >= 0, got {args.c_w_after}")
     return [dataclasses.replace(first, transitions=n_after),
-            Stage("stage1-late", total - n_after, "stage1", c_w=w_after, reset_exploration=False)]
+            Stage("stage1-late", total - n_after, "stage1", c_w=w_after, reset_exploration=False,
+                  wall_margin=first.wall_margin)]
 
 
 def cmd_train(args):

@@ -55,6 +55,16 @@ def saved_config(config):
     return {**{k: v for k, v in defaults.items() if k not in config}, **config}
 
 
+def saved_stages(stages):
+    """A checkpoint's saved stages (JSON form) with the Stage fields added since at their
+    defaults (e.g. `wall_margin`: 0, the reward the run had)."""
+    if not isinstance(stages, list):
+        return stages
+    defaults = {f.name: f.default for f in dataclasses.fields(Stage)
+                if f.default is not dataclasses.MISSING}
+    return [{**defaults, **s} if isinstance(s, dict) else s for s in stages]
+
+
 def _stage_at(stages, transitions):
     acc = 0
     for i, st in enumerate(stages):
@@ -65,8 +75,10 @@ def _stage_at(stages, transitions):
 
 
 def stage1_only(cfg: TrainConfig) -> Stage:
-    """The run without a curriculum: stage 1 for cfg.total_steps at the preset's c_w."""
-    return Stage("stage1", cfg.total_steps, "stage1", c_w=cfg.stage1_c_w)
+    """The run without a curriculum: stage 1 for cfg.total_steps at the preset's c_w and wall
+    margin."""
+    return Stage("stage1", cfg.total_steps, "stage1", c_w=cfg.stage1_c_w,
+                 wall_margin=cfg.stage1_wall_margin)
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -107,7 +119,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         # Options first: another config can also mean another state layout, whose leaf-shape
         # error would hide the real cause.
         prev = checkpoint.read_metadata(ckpt_path)
-        prev = dict(prev, config=saved_config(prev.get("config")))
+        prev = dict(prev, config=saved_config(prev.get("config")), stages=saved_stages(prev.get("stages")))
         for field in ("config", "track_hash", "stages"):
             if prev.get(field) != meta[field]:
                 raise checkpoint.CheckpointError(
