@@ -89,3 +89,37 @@ def test_wall_scrape_friction_and_restitution_are_traced_parameters(stadium):
         np.testing.assert_allclose(v @ n, -e * vn0, atol=1e-3)  # bounced back at e times the speed
         np.testing.assert_allclose(v @ t, vt0 - mu * (1 + e) * vn0, atol=1e-3)  # Coulomb scrape
     assert fn._cache_size() == 1  # a sweep over the coefficients compiles once
+
+
+def test_wall_clearance_is_the_footprint_distance_to_each_wall_and_negative_exactly_on_contact():
+    # A straight along +x with unequal widths: left wall (+y) at 3 m, right wall at -6 m.
+    from gtsjax.contact import footprint_corners, wall_clearance, wall_contact
+    from gtsjax.track import make_track, project_global
+    from gtsjax.track.geometry import project_frame
+
+    xs = np.arange(-400.0, 400.0, 2.0)
+    # a long thin loop: the bottom straight is the one used (x in [-50, 50], y = 0)
+    top = np.stack([xs[::-1], np.full_like(xs, 300.0)], -1)
+    arc_r = np.stack([400 + 150 * np.sin(np.linspace(0, np.pi, 240)), 150 - 150 * np.cos(np.linspace(0, np.pi, 240))], -1)
+    arc_l = np.stack([-400 - 150 * np.sin(np.linspace(0, np.pi, 240)), 150 + 150 * np.cos(np.linspace(0, np.pi, 240))], -1)
+    pts = np.concatenate([np.stack([xs, np.zeros_like(xs)], -1), arc_r[1:-1], top, arc_l[1:-1]])
+    n = len(pts)
+    tr = make_track(pts, np.full(n, 6.0), np.full(n, 3.0), name="asym")
+    rng = np.random.default_rng(3)
+    m = 200
+    # make_track re-centres the points: locate the bottom straight (y = y0) in its frame
+    xy = np.asarray(tr.xy)
+    y0, x0 = xy[:, 1].min(), xy[np.argmin(np.abs(xy[:, 1] - xy[:, 1].min()) + np.abs(xy[:, 0] - xy[:, 0].mean())), 0]
+    pos = jnp.asarray(np.stack([x0 + rng.uniform(-50, 50, m), y0 + rng.uniform(-7.0, 4.0, m)], -1), jnp.float32)
+    yaw = jnp.asarray(rng.uniform(-0.6, 0.6, m), jnp.float32)
+    _, _, idx = project_global(tr, pos)
+    _, d, idx, nrm, w_l, w_r = project_frame(tr, pos, idx)
+    clear = np.asarray(wall_clearance(d, yaw, nrm, w_l, w_r, P))
+    # by hand: the corners' y against y = 3 (left) and y = -6 (right)
+    cy = np.asarray(footprint_corners(pos, yaw, P))[..., 1] - y0
+    np.testing.assert_allclose(clear, np.minimum(3.0 - cy.max(-1), cy.min(-1) + 6.0), atol=2e-3)
+    assert (clear < 0).sum() > 20 and (clear > 0).sum() > 20
+    car = CarState.at_rest(pos, yaw, jnp.full((m,), 10.0))
+    _, _, _, _, hit = wall_contact(tr, car, idx, P)
+    clear_ok = np.abs(clear) > 1e-4  # away from the exact touching pose
+    np.testing.assert_array_equal(np.asarray(hit)[clear_ok], (clear < 0)[clear_ok])

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gtsjax.env import Env, RewardParams
+from gtsjax.env import Env, RewardParams, racing_reward
 from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
 
 
@@ -160,6 +160,7 @@ def test_wall_margin_charges_the_penalty_near_a_wall_but_the_contact_flags_stay_
     s, d, idx = project_global(stadium, pos)
     state = state.replace(car=state.car.replace(pos=pos, yaw=jnp.zeros((3, 1)), vx=jnp.full((3, 1), 20.0),
                                                 vy=jnp.zeros((3, 1)), r=jnp.zeros((3, 1))), s=s, idx=idx)
+    drifting = state.replace(car=state.car.replace(vy=jnp.array([[0.0], [0.0], [3.0]])))
     act = jnp.zeros((3, 2))
     step = jax.jit(env.step)
     out = {}
@@ -173,6 +174,18 @@ def test_wall_margin_charges_the_penalty_near_a_wall_but_the_contact_flags_stay_
         np.testing.assert_array_equal(np.asarray(info["rho_w_reward"]), [1.0, 1.0, 0.0] if m == 0.3 else 0.0)
     assert step._cache_size() == 1
     speed = np.asarray(info["speed"])
+    # margin 0 is Eq. (1) exactly
+    np.testing.assert_array_equal(out[0.0], np.asarray(racing_reward(info["progress"], info["rho_w"], info["speed"],
+                                                                     jnp.float32(0.005))))
+    # the clearance is the end-of-step pose's (the centre car drifts left during the step)
+    from gtsjax.contact import wall_clearance
+    from gtsjax.track.geometry import project_frame
+
+    st2, *_, info2 = step(jax.random.key(1), drifting, act, base)
+    _, d2, _, nrm2, wl2, wr2 = project_frame(stadium, st2.car.pos[:, 0], st2.idx[:, 0])
+    np.testing.assert_allclose(np.asarray(info2["wall_clearance"]),
+                               np.asarray(wall_clearance(d2, st2.car.yaw[:, 0], nrm2, wl2, wr2, base.vehicle)), atol=1e-5)
+    assert float(info2["wall_clearance"][2]) < 5.0 - half_w - 0.1
     np.testing.assert_array_equal(out[0.1], out[0.0])  # 0.2 m is outside a 0.1 m margin
     np.testing.assert_allclose(out[0.0] - out[0.3], [0.005 * speed[0] ** 2, 0.005 * speed[1] ** 2, 0.0],
                                rtol=1e-5)

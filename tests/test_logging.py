@@ -291,13 +291,14 @@ def test_independent_reader_node_mcap_core(recorded):
     assert set(info["metadata"]) >= {"gtsjax.run", "gtsjax.track", "gtsjax.params"}
 
 
-def test_a_log_from_before_the_contact_coefficients_were_parameters_still_resimulates(recorded):
+def test_a_log_from_before_the_contact_coefficients_and_wall_margin_were_parameters_still_resimulates(recorded):
     from gtsjax.logging import resimulate
 
     log = read_log(recorded[0], strict=True)
     params = log.metadata["gtsjax.params"]
-    old = [k for k in params if k.split(".")[-1] in ("wall_restitution", "wall_friction", "car_restitution")]
-    assert len(old) == 3
+    old = [k for k in params if k.split(".")[-1] in ("wall_restitution", "wall_friction", "car_restitution",
+                                                      "wall_margin")]
+    assert len(old) == 4
     for k in old:
         del params[k]
     again = resimulate(log)

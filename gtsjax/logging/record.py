@@ -334,9 +334,12 @@ def build_metadata(cfg: RecordConfig, env, params, ego_ident: dict, opp_ref: str
     }
 
 
-# The contact coefficients were module constants until commit c719ae6 (same values as the defaults).
+# Parameters added after logs were written, at the value those logs had: the contact coefficients
+# were module constants until commit c719ae6 (same values as the defaults); the reward's wall
+# margin did not exist before d3dddab (0: contact only).
 _CONSTANTS_BEFORE_PARAMS = frozenset(
-    f".vehicle.{n}" for n in ("wall_restitution", "wall_friction", "car_restitution"))
+    [f".vehicle.{n}" for n in ("wall_restitution", "wall_friction", "car_restitution")]
+    + [".reward.wall_margin"])
 
 
 def params_from_meta(meta: dict, env, track):
@@ -352,7 +355,7 @@ def params_from_meta(meta: dict, env, track):
     for p, leaf in flat:
         k = jax.tree_util.keystr(p)
         if k not in stored and k in _CONSTANTS_BEFORE_PARAMS:
-            # A log from before these were car parameters: they were constants of today's defaults.
+            # A log from before these were parameters: they were constants of today's defaults.
             leaves.append(leaf)
             continue
         if k not in stored:

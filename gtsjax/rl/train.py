@@ -12,6 +12,7 @@ RNG key and counters, so a checkpoint of it resumes bit-exactly.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -71,9 +72,10 @@ class TrainConfig:
     """c_w of Eq. (1) for stage-1 training without a curriculum (paper: 0.005; a curriculum
     keeps the paper's weights)."""
     stage1_wall_margin: float = 0.0
-    """Stage-1 training without a curriculum: Eq. (1)'s wall penalty also applies when the ego
-    ends a step closer than this to a wall, m (0: contact only, the paper's; the observation and
-    every evaluation metric keep the true contact)."""
+    """Stage-1 training without a curriculum (like `stage1_c_w`, it builds the default stage;
+    explicit `stages` carry their own `Stage.wall_margin`): Eq. (1)'s wall penalty also applies
+    when the ego ends a step closer than this to a wall, m (0: contact only, the paper's; the
+    observation and every evaluation metric keep the true contact)."""
     greedy_egos: int = 0
     """Learning cars that act with the deterministic policy (SAC: the mean action; TD3: without
     exploration noise) once the random start phase is over, so that the buffer also holds the
@@ -181,8 +183,8 @@ class Trainer:
         self.cfg = cfg
         self.env = env
         self.lcfg = cfg.learner_config()
-        if not cfg.stage1_wall_margin >= 0:
-            raise ValueError(f"stage1_wall_margin must be >= 0, got {cfg.stage1_wall_margin}")
+        if not (math.isfinite(cfg.stage1_wall_margin) and cfg.stage1_wall_margin >= 0):
+            raise ValueError(f"stage1_wall_margin must be finite and >= 0 (m), got {cfg.stage1_wall_margin}")
         if cfg.wall_friction is not None and not cfg.wall_friction >= 0:
             raise ValueError(f"wall_friction must be >= 0 (or None), got {cfg.wall_friction}")
         if not 0 <= cfg.greedy_egos < env.n_groups:
