@@ -291,16 +291,20 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     from gtsjax.rl.cli import _cfg, _wall_weight_stages
     from gtsjax.rl.loop import _jsonable, saved_stages, stage1_only
 
-    parsed = build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.3", "--c-w-after", "1000:0.06"])
+    parsed = build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.5", "--c-w-after", "1000:0.06"])
     cfg = _cfg(parsed)
-    assert cfg.stage1_wall_margin == 0.3 and PRESETS["cpu"].stage1_wall_margin == 0.0
+    assert cfg.stage1_wall_margin == 0.5
+    # the cpu preset carries 0.3 m (docs/results.md), the paper preset the paper's contact-only flag
+    assert (PRESETS["cpu"].stage1_wall_margin, PRESETS["paper"].stage1_wall_margin) == (0.3, 0.0)
+    assert _cfg(build_parser().parse_args(["train", "--out", "x"])).stage1_wall_margin == 0.3
+    assert _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0"])).stage1_wall_margin == 0.0
     first, late = _wall_weight_stages(parsed, cfg)  # a late weight change keeps the margin
-    assert (first.wall_margin, late.wall_margin, late.c_w) == (0.3, 0.3, 0.06)
+    assert (first.wall_margin, late.wall_margin, late.c_w) == (0.5, 0.5, 0.06)
     from gtsjax.track import get_track
 
     track = get_track("procedural:1")
-    assert float(stage_params(make_env(TINY, track), track, late).reward.wall_margin) == np.float32(0.3)
-    assert stage1_only(cfg).wall_margin == 0.3
+    assert float(stage_params(make_env(TINY, track), track, late).reward.wall_margin) == np.float32(0.5)
+    assert stage1_only(cfg).wall_margin == 0.5
     for bad in (["--wall-margin", "-0.1"], ["--wall-margin", "nan"], ["--wall-margin", "0.3", "--curriculum", "agent3"]):
         with pytest.raises(UserError, match="--wall-margin"):
             _cfg(build_parser().parse_args(["train", "--out", "x", *bad]))
