@@ -51,3 +51,18 @@ def test_policy_noise_stats_see_a_saturated_throttle():
     # -log(1 - tanh(3)^2) = 2 (log cosh 3) = 4.61 nats: a saturated throttle squashes away entropy.
     assert throttle["median_squash_nats"] == round(2 * np.log(np.cosh(3.0)), 2)
     assert steer["median_squash_nats"] == round(2 * np.log(np.cosh(0.1)), 2)
+
+
+_spec3 = importlib.util.spec_from_file_location(
+    "wall_clearance", Path(__file__).resolve().parents[1] / "benchmarks" / "wall_clearance.py")
+wall_clearance = importlib.util.module_from_spec(_spec3)
+_spec3.loader.exec_module(wall_clearance)
+
+
+def test_wall_clearance_stats_count_contacts_and_near_misses():
+    clear = np.array([[0.0, 0.05], [0.2, 0.4], [1.0, 3.0], [2.0, 0.3]])
+    rho = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    s = wall_clearance.stats(clear, rho)
+    assert s["car_steps"] == 8 and s["contact_frac"] == 0.125
+    assert (s["within_0.1m_frac"], s["within_0.25m_frac"], s["within_0.5m_frac"]) == (0.25, 0.375, 0.625)
+    assert s["clearance_pct_m"]["50"] == 0.35

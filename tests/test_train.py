@@ -298,6 +298,8 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     assert (PRESETS["cpu"].stage1_wall_margin, PRESETS["paper"].stage1_wall_margin) == (0.3, 0.0)
     assert _cfg(build_parser().parse_args(["train", "--out", "x"])).stage1_wall_margin == 0.3
     assert _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0"])).stage1_wall_margin == 0.0
+    # a curriculum keeps the paper's reward, and its config says so (older curriculum runs resume)
+    assert _cfg(build_parser().parse_args(["train", "--out", "x", "--curriculum", "agent3"])).stage1_wall_margin == 0.0
     first, late = _wall_weight_stages(parsed, cfg)  # a late weight change keeps the margin
     assert (first.wall_margin, late.wall_margin, late.c_w) == (0.5, 0.5, 0.06)
     from gtsjax.track import get_track

@@ -102,6 +102,9 @@ def _cfg(args):
         over["total_steps"] = args.total_steps
     if args.curriculum != "none":
         over["n_opponents"] = max(cfg.n_opponents, 1)
+        # The curriculum's stages carry the paper's reward; the config records that (and so
+        # resumes runs saved before the cpu preset had a margin).
+        over["stage1_wall_margin"] = 0.0
     if args.target_entropy is not None:
         if not sac:
             raise UserError("--target-entropy is a SAC setting; this run uses TD3")
