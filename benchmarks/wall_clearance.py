@@ -32,32 +32,12 @@ def stats(clearance: np.ndarray, rho_w: np.ndarray) -> dict:
 
 
 def rollout(policy, track_name="expressway", cars=8, steps=2000, seed=7):
-    import jax
+    """(clearance, rho_w), each (steps - SKIP, cars)."""
+    from gtsjax.evaluation import policy_trace
 
-    from gtsjax.env import Env
-    from gtsjax.evaluation import time_trial_params
-    from gtsjax.rl.policy import load_policy
-    from gtsjax.rl.train import trained_vehicle
-    from gtsjax.track import get_track
-
-    apply, pp, meta = load_policy(policy)
-    track = get_track(track_name)
-    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
-    params = time_trial_params(env, track, steps, vehicle=trained_vehicle(meta))
-
-    @jax.jit
-    def run(key):
-        st, obs = env.reset(key, params)
-
-        def body(c, k):
-            st, obs = c
-            st, obs, *_, info = env.step(k, st, apply(pp, obs), params)
-            return (st, obs), (info["wall_clearance"], info["rho_w"])
-
-        return jax.lax.scan(body, (st, obs), jax.random.split(key, steps))[1]
-
-    clear, rho = (np.asarray(x)[SKIP:] for x in run(jax.random.key(seed)))
-    return clear, rho
+    _, (clear, rho) = policy_trace(policy, lambda track, st, info: (info["wall_clearance"], info["rho_w"]),
+                                   track_name, cars, steps, seed)
+    return clear[SKIP:], rho[SKIP:]
 
 
 def main(argv=None) -> int:

@@ -18,39 +18,20 @@ import argparse
 import json
 import sys
 
-import jax
 import numpy as np
 
-from gtsjax.env import Env
-from gtsjax.evaluation import time_trial_params
-from gtsjax.rl.policy import load_policy
-from gtsjax.rl.train import trained_vehicle
-from gtsjax.track import get_track
+from gtsjax.evaluation import policy_trace
 from gtsjax.track import geometry as geo
 
 SKIP = 300
 
 
 def contact_steps(policy, track_name="expressway", cars=8, steps=2000, seed=7):
-    apply, pp, meta = load_policy(policy)
-    track = get_track(track_name)
-    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
-    # the car the policy was trained with (a run's --wall-friction)
-    params = time_trial_params(env, track, steps, vehicle=trained_vehicle(meta))
+    def collect(track, st, info):
+        _, d, _ = geo.project(track, st.car.pos[:, 0], st.idx[:, 0], window=2)
+        return st.s[:, 0], d, info["rho_w"], info["speed"], st.car.world_velocity()[:, 0]
 
-    @jax.jit
-    def run(key):
-        st, obs = env.reset(key, params)
-
-        def body(c, k):
-            st, obs = c
-            st, obs, *_, info = env.step(k, st, apply(pp, obs), params)
-            _, d, _ = geo.project(track, st.car.pos[:, 0], st.idx[:, 0], window=2)
-            return (st, obs), (st.s[:, 0], d, info["rho_w"], info["speed"], st.car.world_velocity()[:, 0])
-
-        return jax.lax.scan(body, (st, obs), jax.random.split(key, steps))[1]
-
-    s, d, rho, v, vel = (np.asarray(x) for x in run(jax.random.key(seed)))
+    track, (s, d, rho, v, vel) = policy_trace(policy, collect, track_name, cars, steps, seed)
     kappa = np.interp(s, np.asarray(track.s), np.asarray(track.kappa))
     # Lateral acceleration of the car's path (tyres and wall together): the central difference of
     # the world velocity, across the direction of travel.

@@ -66,3 +66,25 @@ def test_wall_clearance_stats_count_contacts_and_near_misses():
     assert s["car_steps"] == 8 and s["contact_frac"] == 0.125
     assert (s["within_0.1m_frac"], s["within_0.25m_frac"], s["within_0.5m_frac"]) == (0.25, 0.375, 0.625)
     assert s["clearance_pct_m"]["50"] == 0.35
+
+
+def test_the_scripts_trace_a_saved_policy_with_the_car_it_was_trained_with(tmp_path, monkeypatch):
+    import jax
+
+    import gtsjax.evaluation as ev
+    from gtsjax.rl import networks as nets
+    from gtsjax.rl.policy import save_policy
+    from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+    actor = nets.actor_init(jax.random.key(3), OBS_DIM, 2, (16, 16))
+    save_policy(tmp_path, actor, ObsNormalizer.identity(),
+                {"algo": "sac", "hidden": [16, 16], "action_scale": [0.5236, 1.0], "config": {"wall_friction": 0.6}})
+    seen = []
+    orig = ev.time_trial_params
+    monkeypatch.setattr(ev, "time_trial_params", lambda *a, **kw: seen.append(kw["vehicle"]) or orig(*a, **kw))
+    clear, rho = wall_clearance.rollout(tmp_path, "procedural:1", cars=2, steps=wall_clearance.SKIP + 20)
+    assert clear.shape == rho.shape == (20, 2) and np.all(np.isfinite(clear))
+    track, s, d, hit, v, kappa, a_lat = wall_contacts.contact_steps(tmp_path, "procedural:1", cars=2,
+                                                                     steps=wall_contacts.SKIP + 20)
+    assert s.shape == hit.shape == (20, 2) and track.name.startswith("procedural")
+    assert len(seen) == 2 and all(abs(float(vp.wall_friction) - 0.6) < 1e-6 for vp in seen)

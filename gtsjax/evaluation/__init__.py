@@ -56,6 +56,38 @@ def time_trial_params(env: Env, track, steps: int, params=None, vehicle=None):
                                                            ego_lateral=jnp.float32(0.0)))
 
 
+def policy_trace(policy, collect, track_name: str = "expressway", cars: int = 8, steps: int = 2000,
+                 seed: int = 7):
+    """A time trial of a saved policy, step by step, for analysis scripts.
+
+    The deterministic policy in `policy` (a run directory or a policy file) drives `cars` cars
+    alone from rest (starts spread over the lap, as in `gtsjax eval`) for `steps` steps, with the
+    car it was trained with. `collect(track, state, info)` picks what to keep after each step (a
+    tuple of arrays); returns (track, tuple of numpy arrays with a leading (steps,) axis).
+    """
+    from gtsjax.rl.policy import load_policy
+    from gtsjax.rl.train import trained_vehicle
+    from gtsjax.track import get_track
+
+    apply, pp, meta = load_policy(policy)
+    track = get_track(track_name)
+    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
+    params = time_trial_params(env, track, steps, vehicle=trained_vehicle(meta))
+
+    @jax.jit
+    def run(key):
+        st, obs = env.reset(key, params)
+
+        def body(c, k):
+            st, obs = c
+            st, obs, *_, info = env.step(k, st, apply(pp, obs), params)
+            return (st, obs), tuple(collect(track, st, info))
+
+        return jax.lax.scan(body, (st, obs), jax.random.split(key, steps))[1]
+
+    return track, tuple(np.asarray(x) for x in run(jax.random.key(seed)))
+
+
 def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps: float = 2.2,
                key=None, driver=None, vehicle=None) -> dict:
     """Best flying lap of a policy alone on the track.
