@@ -337,7 +337,7 @@ def build_metadata(cfg: RecordConfig, env, params, ego_ident: dict, opp_ref: str
 # Parameters added after logs were written, at the value those logs had: the contact coefficients
 # were module constants until commit c719ae6 (same values as the defaults); the reward's wall
 # margin did not exist before d3dddab (0: contact only).
-_CONSTANTS_BEFORE_PARAMS = frozenset(
+_ADDED_AFTER_OLD_LOGS = frozenset(
     [f".vehicle.{n}" for n in ("wall_restitution", "wall_friction", "car_restitution")]
     + [".reward.wall_margin"])
 
@@ -354,7 +354,7 @@ def params_from_meta(meta: dict, env, track):
     leaves = []
     for p, leaf in flat:
         k = jax.tree_util.keystr(p)
-        if k not in stored and k in _CONSTANTS_BEFORE_PARAMS:
+        if k not in stored and k in _ADDED_AFTER_OLD_LOGS:
             # A log from before these were parameters: they were constants of today's defaults.
             leaves.append(leaf)
             continue

@@ -161,9 +161,10 @@ def _wall_weight_stages(args, cfg):
         raise UserError(f"--c-w-after must be N:W (transitions:weight), got {args.c_w_after!r}") from None
     if not (0 < n_after < total and w_after >= 0):
         raise UserError(f"--c-w-after: need 0 < N < total steps ({total}) and W >= 0, got {args.c_w_after}")
+    # The late stage is the first with another weight; every other field (the margin too) carries over.
     return [dataclasses.replace(first, transitions=n_after),
-            Stage("stage1-late", total - n_after, "stage1", c_w=w_after, reset_exploration=False,
-                  wall_margin=first.wall_margin)]
+            dataclasses.replace(first, name="stage1-late", transitions=total - n_after, c_w=w_after,
+                                reset_exploration=False)]
 
 
 def cmd_train(args):

@@ -46,13 +46,15 @@ def _jsonable(x):
     return x
 
 
+def _with_defaults(saved, defaults: dict):
+    """`saved` (a JSON dict) with the keys it lacks taken from `defaults`; anything else as is."""
+    return {**defaults, **saved} if isinstance(saved, dict) else saved
+
+
 def saved_config(config):
     """A checkpoint's saved TrainConfig (JSON form) with the options added since it was written
     at their defaults, which keep the behaviour the run had (e.g. `wall_friction`: None)."""
-    if not isinstance(config, dict):
-        return config
-    defaults = _jsonable(TrainConfig())
-    return {**{k: v for k, v in defaults.items() if k not in config}, **config}
+    return _with_defaults(config, _jsonable(TrainConfig()))
 
 
 def saved_stages(stages):
@@ -62,7 +64,7 @@ def saved_stages(stages):
         return stages
     defaults = {f.name: f.default for f in dataclasses.fields(Stage)
                 if f.default is not dataclasses.MISSING}
-    return [{**defaults, **s} if isinstance(s, dict) else s for s in stages]
+    return [_with_defaults(s, defaults) for s in stages]
 
 
 def _stage_at(stages, transitions):
