@@ -251,6 +251,43 @@ def test_per_action_temperatures_at_equal_alphas_give_the_summed_gradients():
     np.testing.assert_allclose(float(jnp.sum(g2[2])), float(g1[2]), rtol=1e-4)
 
 
+def test_update_gradients_equal_the_unshared_textbook_losses():
+    # sac_losses shares the critics' first-layer product with s between Q(s, a) and Q(s, pi(s)) and
+    # sums the three losses for one backward pass; its gradients must equal plain autodiff of the
+    # losses written one network at a time, the actor term seeing the critics through stop_gradient.
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    rng = np.random.default_rng(3)
+    tgt = jax.tree.map(lambda x: x + jnp.asarray(0.3 * rng.normal(size=x.shape), jnp.float32),
+                       state.target_critic_params)
+    batch, key, sg = make_batch(5, b=16), jax.random.key(9), jax.lax.stop_gradient
+
+    def textbook(p):
+        actor, critic, log_alpha = p
+        k_next, k_pi = jax.random.split(key)
+        alpha = sg(jnp.exp(log_alpha))
+        a2, logp2 = nets.actor_sample(k_next, actor, batch.next_obs)
+        q2 = jnp.min(nets.critic_apply(tgt, batch.next_obs, a2), axis=0)
+        y = sg(batch.reward + TINY.gamma * (1.0 - batch.terminated) * (q2 - alpha * logp2))
+        lc = jnp.sum(jnp.mean(0.5 * (nets.critic_apply(critic, batch.obs, batch.action) - y) ** 2, axis=-1))
+        a, logp = nets.actor_sample(k_pi, actor, batch.obs)
+        la = jnp.mean(alpha * logp - jnp.min(nets.critic_apply(sg(critic), batch.obs, a), axis=0))
+        lal = -log_alpha * jnp.mean(sg(logp) - ACT)
+        return lc + la + lal
+
+    def ours(p):
+        lc, la, lal, _ = sac.sac_losses(key, p[0], p[1], tgt, p[2], batch, TINY)
+        return lc + la + lal
+
+    params = (state.actor_params, state.critic_params, jnp.float32(-0.4))
+    v1, g1 = jax.jit(jax.value_and_grad(textbook))(params)
+    v2, g2 = jax.jit(jax.value_and_grad(ours))(params)
+    np.testing.assert_allclose(float(v2), float(v1), rtol=1e-5)
+    for x, y in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-4, atol=1e-6)
+    # not vacuous: the critics do get a gradient (from the critic loss)
+    assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in jax.tree.leaves(g2[1]))
+
+
 def test_per_action_temperature_moves_each_alpha_towards_its_own_target():
     # One component's target far above its entropy, the other's far below: their alphas part ways.
     cfg = dataclasses.replace(PER_ACTION, target_entropy=(10.0, -10.0))
