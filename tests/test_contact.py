@@ -28,6 +28,20 @@ def test_rear_end_overlap_is_separated_flagged_and_closing_speed_removed():
     assert float(new.vx[0, 1]) <= float(new.vx[0, 0]) + 1e-4
 
 
+def test_car_restitution_is_a_traced_parameter_that_sets_the_separating_speed():
+    # The rear-end case above, aligned on x so the pair normal is exactly x: after the impulse the
+    # cars separate at e times the 20 m/s closing speed, momentum kept; one compile for every e.
+    car = _cars([[[0.0, 0.0], [-3.0, 0.0]]], [[0.0, 0.0]], [[20.0, 40.0]])
+    fn = jax.jit(lambda p: car_contact(car, jnp.ones((1, 2), bool), p))
+    for e in (0.0, 0.2, 0.8):
+        new, hit = fn(P.replace(car_restitution=jnp.float32(e)))
+        assert np.all(np.asarray(hit))
+        np.testing.assert_allclose(float(new.vx[0, 0] - new.vx[0, 1]), e * 20.0, atol=1e-3)
+        np.testing.assert_allclose(float(new.vx[0, 0] + new.vx[0, 1]), 60.0, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(new.vy), 0.0, atol=1e-6)
+    assert fn._cache_size() == 1
+
+
 def test_cars_apart_or_inactive_are_untouched():
     car = _cars([[[0.0, 0.0], [-10.0, 0.0]], [[0.0, 0.0], [-3.0, 0.0]]], [[0.0, 0.0]] * 2,
                 [[20.0, 30.0]] * 2)
