@@ -29,8 +29,9 @@ def test_rear_end_overlap_is_separated_flagged_and_closing_speed_removed():
 
 
 def test_car_restitution_is_a_traced_parameter_that_sets_the_separating_speed():
-    # The rear-end case above, aligned on x so the pair normal is exactly x: after the impulse the
-    # cars separate at e times the 20 m/s closing speed, momentum kept; one compile for every e.
+    # The rear-end case of the first test: both cars on the x axis, so the pair normal is exactly
+    # x. After the impulse they separate at e times the 20 m/s closing speed, momentum kept; one
+    # compile for every e.
     car = _cars([[[0.0, 0.0], [-3.0, 0.0]]], [[0.0, 0.0]], [[20.0, 40.0]])
     fn = jax.jit(lambda p: car_contact(car, jnp.ones((1, 2), bool), p))
     for e in (0.0, 0.2, 0.8):

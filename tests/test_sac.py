@@ -251,7 +251,7 @@ def test_per_action_temperatures_at_equal_alphas_give_the_summed_gradients():
     np.testing.assert_allclose(float(jnp.sum(g2[2])), float(g1[2]), rtol=1e-4)
 
 
-def test_update_gradients_equal_the_unshared_textbook_losses():
+def test_sac_losses_gradients_equal_the_unshared_textbook_losses():
     # sac_losses shares the critics' first-layer product with s between Q(s, a) and Q(s, pi(s)) and
     # sums the three losses for one backward pass; its gradients must equal plain autodiff of the
     # losses written one network at a time, the actor term seeing the critics through stop_gradient.
@@ -284,8 +284,9 @@ def test_update_gradients_equal_the_unshared_textbook_losses():
     np.testing.assert_allclose(float(v2), float(v1), rtol=1e-5)
     for x, y in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-4, atol=1e-6)
-    # not vacuous: the critics do get a gradient (from the critic loss)
-    assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in jax.tree.leaves(g2[1]))
+    # not vacuous: the actor, the critics and the temperature all get a gradient
+    for part in g2:
+        assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in jax.tree.leaves(part))
 
 
 def test_per_action_temperature_moves_each_alpha_towards_its_own_target():

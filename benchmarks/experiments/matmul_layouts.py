@@ -1,11 +1,14 @@
-"""Single matrix products of a SAC update's shapes in the layouts XLA CPU can be handed (ms, median).
+"""Single matrix products of a SAC update's shapes, each written in several forms (ms per call, median).
 
     python benchmarks/experiments/matmul_layouts.py
 
 Why it exists: the SAC-vs-brax target (docs/benchmarks.md) is bound by these kernels; this shows
-which forms of the same product are fast on the machine at hand (e.g. a weight gradient h.T @ g
-against the same product on an already transposed h, a 256 x 1 weight gradient as h.T @ g against
-(g.T @ h).T), and a 2 x 256 MLP's forward + backward in row-major and feature-major layouts.
+which ways of writing the same product are fast on the machine at hand (a weight gradient h.T @ g
+against the same product on an h transposed beforehand, outside the timed call; a 256 x 1 weight
+gradient as h.T @ g against (g.T @ h).T). XLA may still choose its own layouts inside a jit: these
+are the forms handed to it. Also a 2 x 256 MLP's forward + backward (weights and input) end to end
+with the activations stored row-major (B, features) or feature-major (features, B).
+Each timing is n calls in flight, then one wait for the last result.
 """
 
 import statistics
