@@ -7,7 +7,8 @@ which ways of writing the same product are fast on the machine at hand (a weight
 against the same product on an h transposed beforehand, outside the timed call; a 256 x 1 weight
 gradient as h.T @ g against (g.T @ h).T). XLA may still choose its own layouts inside a jit: these
 are the forms handed to it. Also a 2 x 256 MLP's forward + backward (weights and input) end to end
-with the activations stored row-major (B, features) or feature-major (features, B).
+with the activations stored row-major (B, features) or feature-major (features, B); the
+feature-major version transposes its input and output inside the timed call (counted against it).
 Each timing is n calls in flight, then one wait for the last result.
 """
 
