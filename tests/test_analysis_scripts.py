@@ -1,14 +1,22 @@
-"""The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls) and policy_noise."""
+"""The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise
+and wall_clearance."""
 
 import importlib.util
 from pathlib import Path
 
 import numpy as np
 
-_spec = importlib.util.spec_from_file_location(
-    "wall_contacts", Path(__file__).resolve().parents[1] / "benchmarks" / "wall_contacts.py")
-wall_contacts = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(wall_contacts)
+
+
+def _script(name):
+    """benchmarks/<name>.py as a module (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+wall_contacts = _script("wall_contacts")
 
 
 def test_contact_steps_group_by_place_and_name_the_outer_wall():
@@ -36,10 +44,7 @@ def test_a_contact_on_a_straight_names_the_side_and_no_radius():
     assert out[0]["radius_m"] is None and out[0]["wall"] == "left"
 
 
-_spec2 = importlib.util.spec_from_file_location(
-    "policy_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "policy_noise.py")
-policy_noise = importlib.util.module_from_spec(_spec2)
-_spec2.loader.exec_module(policy_noise)
+policy_noise = _script("policy_noise")
 
 
 def test_policy_noise_stats_see_a_saturated_throttle():
@@ -53,10 +58,7 @@ def test_policy_noise_stats_see_a_saturated_throttle():
     assert steer["median_squash_nats"] == round(2 * np.log(np.cosh(0.1)), 2)
 
 
-_spec3 = importlib.util.spec_from_file_location(
-    "wall_clearance", Path(__file__).resolve().parents[1] / "benchmarks" / "wall_clearance.py")
-wall_clearance = importlib.util.module_from_spec(_spec3)
-_spec3.loader.exec_module(wall_clearance)
+wall_clearance = _script("wall_clearance")
 
 
 def test_wall_clearance_stats_count_contacts_and_near_misses():
