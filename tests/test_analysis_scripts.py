@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 
-
 def _script(name):
     """benchmarks/<name>.py as a module (the folder is not a package)."""
     spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
