@@ -502,6 +502,77 @@ def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
     assert int(ok.step) == 1 and int(ok.n_skipped_updates) == 0
 
 
+# ------------------------------------------------------------------------------- mixed precision
+
+
+def _bf16_rounded(x):
+    return np.asarray(jnp.asarray(x, jnp.float32).astype(jnp.bfloat16).astype(jnp.float32), np.float64)
+
+
+@pytest.mark.parametrize("lead", [(48,), (37,), (3, 16)])
+def test_mixed_matmul_is_the_float32_product_of_bfloat16_rounded_operands_forward_and_backward(lead):
+    # (37,): a batch the 16-row transpose blocks do not divide; (3, 16): leading axes.
+    rng = np.random.default_rng(0)
+    x, w, g = rng.normal(size=(*lead, 40)), rng.normal(size=(40, 32)), rng.normal(size=(*lead, 32))
+    x32, w32, g32 = (jnp.asarray(a, jnp.float32) for a in (x, w, g))
+    y, vjp = jax.vjp(jax.jit(nets.mixed_matmul), x32, w32)
+    dx, dw = vjp(g32)
+    xr, wr, gr = _bf16_rounded(x), _bf16_rounded(w), _bf16_rounded(g)
+    assert y.dtype == dx.dtype == dw.dtype == jnp.float32
+    # float32 accumulation of exact bfloat16 products: float32 rounding only
+    np.testing.assert_allclose(y, xr @ wr, rtol=0, atol=2e-5 * np.abs(xr @ wr).max())
+    np.testing.assert_allclose(dx, gr @ wr.T, rtol=0, atol=2e-5 * np.abs(gr @ wr.T).max())
+    dw_ref = xr.reshape(-1, 40).T @ gr.reshape(-1, 32)
+    np.testing.assert_allclose(dw, dw_ref, rtol=0, atol=2e-5 * np.abs(dw_ref).max())
+    # and not the float32 product itself: the operands really were rounded
+    assert np.abs(np.asarray(y) - x @ w).max() > 1e-3
+
+
+@pytest.mark.parametrize("rows", [64, 37])
+def test_physical_transpose_is_the_transpose(rows):
+    x = jnp.arange(rows * 24, dtype=jnp.float32).reshape(rows, 24)
+    np.testing.assert_array_equal(jax.jit(nets._physical_transpose)(x), x.T)
+
+
+def test_matmul_keeps_narrow_products_in_float32_and_rejects_unknown_dtypes():
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.normal(size=(8, 64)), jnp.float32)
+    head = jnp.asarray(rng.normal(size=(64, 1)), jnp.float32)  # a critic's output layer
+    wide = jnp.asarray(rng.normal(size=(64, 64)), jnp.float32)
+    np.testing.assert_array_equal(nets.matmul(x, head, "bfloat16"), x @ head)
+    assert float(jnp.max(jnp.abs(nets.matmul(x, wide, "bfloat16") - x @ wide))) > 1e-3
+    np.testing.assert_array_equal(nets.matmul(x, wide, "float32"), x @ wide)
+    with pytest.raises(ValueError, match="matmul_dtype"):
+        nets.matmul(x, wide, "float16")
+    with pytest.raises(ValueError, match="SACConfig.matmul_dtype"):
+        sac.SACConfig(matmul_dtype="float16")
+    with pytest.raises(ValueError, match="TD3Config.matmul_dtype"):
+        td3.TD3Config(matmul_dtype="bf16")
+
+
+def test_bfloat16_sac_losses_and_gradients_track_the_float32_ones():
+    cfg32 = sac.SACConfig(hidden=(64, 64), action_scale=(1.0, 1.0))
+    cfg16 = dataclasses.replace(cfg32, matmul_dtype="bfloat16")
+    s = sac.sac_init(jax.random.key(0), cfg32, 24, ACT)
+    b = make_batch(3, b=64, obs_dim=24)
+
+    def grads(cfg):
+        f = lambda p: sum(sac.sac_losses(jax.random.key(1), p[0], p[1], s.target_critic_params, p[2], b, cfg)[:3])
+        return jax.jit(jax.value_and_grad(f))((s.actor_params, s.critic_params, s.log_alpha))
+
+    (l32, g32), (l16, g16) = grads(cfg32), grads(cfg16)
+    assert abs(float(l16) - float(l32)) <= 2e-2 * abs(float(l32))
+    v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(g)]) for g in (g32, g16))
+    cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
+    assert 0.999 < cos and float(jnp.max(jnp.abs(v16 - v32))) > 0  # close, and not the same program
+    # the update itself: finite, applied, and TD3 takes the same option
+    new, m = sac.sac_update(jax.random.key(2), s, b, cfg16)
+    assert int(new.step) == 1 and not bool(m["skipped"])
+    t_cfg = td3.TD3Config(hidden=(64, 64), action_scale=(1.0, 1.0), matmul_dtype="bfloat16")
+    t_new, t_m = td3.td3_update(jax.random.key(2), td3.td3_init(jax.random.key(0), t_cfg, 24, ACT), b, t_cfg)
+    assert int(t_new.step) == 1 and not bool(t_m["skipped"]) and np.isfinite(float(t_m["critic_loss"]))
+
+
 # --------------------------------------------------------------------------------- learning smoke
 
 
@@ -523,8 +594,10 @@ def _rollout_return(key, policy, n=256, horizon=20):
     return float(jnp.mean(ret))
 
 
-def test_sac_learns_point_mass():
-    cfg = sac.SACConfig(hidden=(64, 64), lr=3e-3, gamma=0.9, tau=0.02, batch_size=128, action_scale=(1.0,))
+@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
+def test_sac_learns_point_mass(matmul_dtype):
+    cfg = sac.SACConfig(hidden=(64, 64), lr=3e-3, gamma=0.9, tau=0.02, batch_size=128, action_scale=(1.0,),
+                        matmul_dtype=matmul_dtype)
     n_envs, horizon, iters = 16, 20, 1000
 
     @jax.jit

@@ -214,7 +214,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None, wall_margin=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -230,6 +230,18 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
     assert _cfg(parsed).learner_config().target_entropy == (-2.5, -1.5)
 
 
+def test_matmul_dtype_option_reaches_the_learner_and_defaults_to_float32():
+    from gtsjax.cli import build_parser
+    from gtsjax.rl.cli import _cfg
+
+    parse = lambda *a: _cfg(build_parser().parse_args(["train", "--out", "x", *a]))
+    assert parse().learner_config().matmul_dtype == "float32"
+    assert parse("--matmul-dtype", "bfloat16").learner_config().matmul_dtype == "bfloat16"
+    assert parse("--algo", "td3", "--matmul-dtype", "bfloat16").learner_config().matmul_dtype == "bfloat16"
+    with pytest.raises(SystemExit):
+        parse("--matmul-dtype", "float16")
+
+
 def test_lr_end_decays_over_the_updates_of_the_total_steps():
     from argparse import Namespace
 
@@ -237,7 +249,7 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None, wall_margin=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step

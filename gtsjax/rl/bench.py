@@ -36,8 +36,8 @@ def _random_batch(key: jax.Array, b: int) -> replay.Transition:
     )
 
 
-def _ours_step(batch_size: int):
-    cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size)
+def _ours_step(batch_size: int, matmul_dtype: str = "float32"):
+    cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size, matmul_dtype=matmul_dtype)
     state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
     batch = _random_batch(jax.random.key(1), batch_size)
     update = jax.jit(lambda k, s: sac.sac_update(k, s, batch, cfg)[0], donate_argnums=1)
@@ -108,21 +108,26 @@ def _brax_step(batch_size: int):
     return step, (jax.random.PRNGKey(2), state)
 
 
-def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7) -> list[dict]:
-    """[{impl, batch, updates_per_s}] for our SAC and, when importable, brax's, on the same sizes,
-    timed in alternating windows; our rows carry `ratio_vs_brax` when brax ran."""
+def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
+              matmul_dtypes=("float32", "bfloat16")) -> list[dict]:
+    """[{impl, batch, matmul_dtype, updates_per_s}] for our SAC (once per matmul dtype) and, when
+    importable, brax's (float32), on the same sizes, timed in alternating windows; our rows carry
+    `ratio_vs_brax` when brax ran."""
     out = []
     for b in batches:
-        steps = {"gtsjax": _ours_step(b)}
+        steps = {f"gtsjax/{d}": _ours_step(b, d) for d in matmul_dtypes}
         try:
             steps["brax"] = _brax_step(b)
         except ImportError:
             pass
         rates = interleaved_rates(steps, seconds, repeats)
-        out.append({"impl": "gtsjax", "batch": b, "updates_per_s": round(rates["gtsjax"], 2)})
+        for d in matmul_dtypes:
+            r = rates[f"gtsjax/{d}"]
+            out.append({"impl": "gtsjax", "batch": b, "matmul_dtype": d, "updates_per_s": round(r, 2)})
+            if "brax" in rates:
+                out[-1]["ratio_vs_brax"] = round(r / rates["brax"], 3)
         if "brax" in rates:
-            out[-1]["ratio_vs_brax"] = round(rates["gtsjax"] / rates["brax"], 3)
-            out.append({"impl": "brax", "batch": b, "updates_per_s": round(rates["brax"], 2)})
+            out.append({"impl": "brax", "batch": b, "matmul_dtype": "float32", "updates_per_s": round(rates["brax"], 2)})
     return out
 
 
@@ -155,7 +160,7 @@ def main() -> None:
     print(f"replay buffer 1e6 x {OBS_DIM}: {nbytes:,} bytes")
     print(f"replay insert 80 rows into full 1e6 buffer: {bench_replay_insert():.4f} ms")
     for r in bench_sac():
-        print(f"{r['impl']:>7}  batch {r['batch']:>5}  {r['updates_per_s']:8.1f} updates/s")
+        print(f"{r['impl']:>7} {r['matmul_dtype']:>8}  batch {r['batch']:>5}  {r['updates_per_s']:8.1f} updates/s")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,10 @@ def register(sub):
     t.add_argument("--wall-friction", type=float, default=None, metavar="MU",
                    help="scrape friction of the wall contact in training and its evaluations: along-wall "
                         "speed lost per unit of normal speed change (default: the car's 0.15, assumed)")
+    t.add_argument("--matmul-dtype", choices=["float32", "bfloat16"], default=None,
+                   help="products of the learner's wide layers in its updates (default: the preset's, "
+                        "float32); bfloat16: mixed precision, float32 accumulation and parameters, "
+                        "faster on CPUs with AMX/AVX512-BF16 and on GPUs")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -126,6 +130,8 @@ def _cfg(args):
         if not (math.isfinite(args.wall_margin) and args.wall_margin >= 0):
             raise UserError(f"--wall-margin must be a finite number >= 0 (metres), got {args.wall_margin}")
         over["stage1_wall_margin"] = args.wall_margin
+    if args.matmul_dtype is not None:
+        over["matmul_dtype"] = args.matmul_dtype
     if args.wall_friction is not None:
         if not (math.isfinite(args.wall_friction) and args.wall_friction >= 0):
             raise UserError(f"--wall-friction must be a finite number >= 0, got {args.wall_friction}")

@@ -12,6 +12,14 @@ Params layout (all float32):
   twin critic:  {"members": [mlp, mlp]}, one separate MLP per ensemble member (not stacked and
                 vmapped: on XLA CPU a batched (vmapped) 4096 x 256 x 256 product measured ~30 %
                 slower than two separate ones, and stacked weights need slicing copies).
+
+Matrix products: every apply function takes `matmul_dtype`, None (or "float32") for float32
+products, or "bfloat16" for mixed precision: the wide products (both sides >= `MIXED_MIN_WIDTH`:
+the first and hidden layers) read bfloat16 copies of their operands and accumulate in float32,
+forward and backward (`mixed_matmul`); parameters, optimiser states, biases, activations and the
+narrow products (the action's share of the critics' first layer, the output heads) stay float32.
+On CPUs with AMX or AVX512-BF16 (XLA CPU's YNNPACK kernels) and on GPUs this runs the products
+2-3x faster; the cost is bfloat16's 8-bit mantissa in those products (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -69,18 +77,79 @@ def mlp_init(key: jax.Array, sizes: Sequence[int]) -> dict:
     return {"layers": [{"w": l["w"] / math.sqrt(a), "b": l["b"] / math.sqrt(a)} for l, (a, _) in zip(u, pairs)]}
 
 
-def mlp_apply(params: dict, x: jax.Array, activate_last: bool = False) -> jax.Array:
+MATMUL_DTYPES = (None, "float32", "bfloat16")
+#: Products narrower than this on either side stay float32 in mixed precision (they are cheap, and
+#: the output heads set the Q values and action means the losses compare directly).
+MIXED_MIN_WIDTH = 16
+
+
+def _physical_transpose(x: jax.Array) -> jax.Array:
+    """x (B, n) -> x.T (n, B) as a copy in memory.
+
+    XLA folds a plain transpose into the product that reads it, and XLA CPU runs a bfloat16
+    product whose left operand contracts its first axis in float32 off the fast kernels (~3x
+    slower); a transpose of a 3-d view is not folded, so the product gets a row-major operand.
+    """
+    b, n = x.shape
+    c = math.gcd(b, 16)  # rows per block of the view (an odd batch falls back to a plain transpose)
+    return jnp.transpose(x.reshape(b // c, c, n), (2, 0, 1)).reshape(n, b)
+
+
+def _bf16_dot(x: jax.Array, w: jax.Array) -> jax.Array:
+    return jnp.dot(x, w, preferred_element_type=jnp.float32)
+
+
+@jax.custom_vjp
+def mixed_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
+    """x (..., n_in) @ w (n_in, n_out), both float32 -> (..., n_out) float32 from bfloat16 operands.
+
+    Forward and both backward products (dx = g w^T, dw = x^T g) read bfloat16 copies and
+    accumulate in float32, each in the operand layout XLA CPU's bfloat16 kernels take.
+    """
+    return _bf16_dot(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16))
+
+
+def _mixed_fwd(x, w):
+    xb, wb = x.astype(jnp.bfloat16), w.astype(jnp.bfloat16)
+    return _bf16_dot(xb, wb), (xb, wb)
+
+
+def _mixed_bwd(res, g):
+    xb, wb = res
+    gb = g.astype(jnp.bfloat16)
+    # dx = g @ w^T as a product contracting both last axes (the form the fast kernels take).
+    dx = jax.lax.dot_general(gb, wb, (((gb.ndim - 1,), (1,)), ((), ())), preferred_element_type=jnp.float32)
+    x2, g2 = xb.reshape(-1, xb.shape[-1]), gb.reshape(-1, gb.shape[-1])
+    dw = _bf16_dot(_physical_transpose(x2), g2)
+    return dx, dw
+
+
+mixed_matmul.defvjp(_mixed_fwd, _mixed_bwd)
+
+
+def matmul(x: jax.Array, w: jax.Array, matmul_dtype: str | None = None) -> jax.Array:
+    """x (..., n_in) @ w (n_in, n_out): float32, or mixed precision (`mixed_matmul`) when
+    matmul_dtype is "bfloat16" and both n_in and n_out are at least `MIXED_MIN_WIDTH`."""
+    if matmul_dtype not in MATMUL_DTYPES:
+        raise ValueError(f"matmul_dtype must be one of {MATMUL_DTYPES}, got {matmul_dtype!r}")
+    if (matmul_dtype == "bfloat16" and min(w.shape) >= MIXED_MIN_WIDTH
+            and x.dtype == w.dtype == jnp.float32):
+        return mixed_matmul(x, w)
+    return x @ w
+
+
+def mlp_apply(params: dict, x: jax.Array, activate_last: bool = False, matmul_dtype: str | None = None) -> jax.Array:
     """ReLU MLP; the last layer is linear unless `activate_last`."""
     layers = params["layers"]
     for i, layer in enumerate(layers):
-        x = x @ layer["w"] + layer["b"]
+        x = matmul(x, layer["w"], matmul_dtype) + layer["b"]
         if i < len(layers) - 1 or activate_last:
             x = jax.nn.relu(x)
     return x
 
 
-def _dense(p: dict, x: jax.Array) -> jax.Array:
-    return x @ p["w"] + p["b"]
+def _dense(p: dict, x: jax.Array, matmul_dtype: str | None = None) -> jax.Array:
+    return matmul(x, p["w"], matmul_dtype) + p["b"]
 
 
 # -------------------------------------------------------------------------------------- SAC actor
@@ -101,11 +170,11 @@ def log_std_head_init(key: jax.Array, n_in: int, act_dim: int) -> dict:
     return {"w": p["w"], "b": jnp.zeros((act_dim,), jnp.float32)}
 
 
-def actor_apply(params: dict, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+def actor_apply(params: dict, obs: jax.Array, matmul_dtype: str | None = None) -> tuple[jax.Array, jax.Array]:
     """Pre-tanh Gaussian (mean, log_std), log_std clipped to [LOG_STD_MIN, LOG_STD_MAX]."""
-    h = mlp_apply(params["torso"], obs, activate_last=True)
-    mean = _dense(params["mean"], h)
-    log_std = jnp.clip(_dense(params["log_std"], h), LOG_STD_MIN, LOG_STD_MAX)
+    h = mlp_apply(params["torso"], obs, activate_last=True, matmul_dtype=matmul_dtype)
+    mean = _dense(params["mean"], h, matmul_dtype)
+    log_std = jnp.clip(_dense(params["log_std"], h, matmul_dtype), LOG_STD_MIN, LOG_STD_MAX)
     return mean, log_std
 
 
@@ -125,29 +194,31 @@ def squashed_log_prob(u: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.
     return gaussian_log_prob(u, mean, log_std) - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
 
 
-def _reparameterised(key: jax.Array, params: dict, obs: jax.Array):
+def _reparameterised(key: jax.Array, params: dict, obs: jax.Array, matmul_dtype: str | None = None):
     """(eps, log_std, u = mean + std * eps), each (..., act_dim)."""
-    mean, log_std = actor_apply(params, obs)
+    mean, log_std = actor_apply(params, obs, matmul_dtype)
     eps = jax.random.normal(key, mean.shape, mean.dtype)
     return eps, log_std, mean + jnp.exp(log_std) * eps
 
 
-def actor_sample(key: jax.Array, params: dict, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+def actor_sample(key: jax.Array, params: dict, obs: jax.Array,
+                 matmul_dtype: str | None = None) -> tuple[jax.Array, jax.Array]:
     """Reparameterised sample: (action in (-1, 1), log_prob). obs (..., obs_dim) -> (..., act_dim), (...)."""
-    eps, log_std, u = _reparameterised(key, params, obs)
+    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype)
     # Gaussian term written with eps directly (z == eps): cheaper and exact.
     logp = jnp.sum(-0.5 * eps * eps - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
     logp = logp - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
     return jnp.tanh(u), logp
 
 
-def actor_sample_per_action(key: jax.Array, params: dict, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+def actor_sample_per_action(key: jax.Array, params: dict, obs: jax.Array,
+                            matmul_dtype: str | None = None) -> tuple[jax.Array, jax.Array]:
     """`actor_sample` with the log-probability of each action component: (..., act_dim) twice.
 
     The diagonal Gaussian and the element-wise tanh factorise over the components, so the last
     axis sums to `actor_sample`'s log_prob for the same key (up to rounding).
     """
-    eps, log_std, u = _reparameterised(key, params, obs)
+    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype)
     logp = -0.5 * eps * eps - log_std - 0.5 * math.log(2.0 * math.pi) - tanh_log_det_jacobian(u)
     return jnp.tanh(u), logp
 
@@ -168,10 +239,10 @@ def det_actor_init(key: jax.Array, obs_dim: int, act_dim: int, hidden: Sequence[
     return {"torso": mlp_init(kt, (obs_dim, *hidden)), "out": _dense_init(ko, hidden[-1], act_dim)}
 
 
-def det_actor_apply(params: dict, obs: jax.Array) -> jax.Array:
+def det_actor_apply(params: dict, obs: jax.Array, matmul_dtype: str | None = None) -> jax.Array:
     """Deterministic policy tanh(f(obs)) in policy units."""
-    h = mlp_apply(params["torso"], obs, activate_last=True)
-    return jnp.tanh(_dense(params["out"], h))
+    h = mlp_apply(params["torso"], obs, activate_last=True, matmul_dtype=matmul_dtype)
+    return jnp.tanh(_dense(params["out"], h, matmul_dtype))
 
 
 # ---------------------------------------------------------------------------------- twin critic
@@ -185,17 +256,18 @@ def critic_init(
     return {"members": [mlp_init(k, (obs_dim + act_dim, *hidden, 1)) for k in keys]}
 
 
-def critic_obs_features(params: dict, obs: jax.Array) -> list[jax.Array]:
+def critic_obs_features(params: dict, obs: jax.Array, matmul_dtype: str | None = None) -> list[jax.Array]:
     """Each member's first-layer product with the observation: obs (..., obs_dim) -> [(..., h1)] * n.
 
     SAC evaluates the same critics at (s, a) and at (s, pi(s)); computing this once serves both
     (`critic_apply_features`), which saves ~7 % of the FLOPs of a SAC update.
     """
     obs_dim = obs.shape[-1]
-    return [obs @ m["layers"][0]["w"][:obs_dim] for m in params["members"]]
+    return [matmul(obs, m["layers"][0]["w"][:obs_dim], matmul_dtype) for m in params["members"]]
 
 
-def critic_apply_features(params: dict, obs_features: list[jax.Array], action: jax.Array) -> jax.Array:
+def critic_apply_features(params: dict, obs_features: list[jax.Array], action: jax.Array,
+                          matmul_dtype: str | None = None) -> jax.Array:
     """Q values from `critic_obs_features(params, obs)` and actions (..., act_dim) -> (n_critics, ...).
 
     Equal to `critic_apply(params, obs, action)` up to float rounding.
@@ -204,11 +276,11 @@ def critic_apply_features(params: dict, obs_features: list[jax.Array], action: j
     out = []
     for m, f in zip(params["members"], obs_features):
         first, rest = m["layers"][0], m["layers"][1:]
-        x = jax.nn.relu(f + action @ first["w"][-act_dim:] + first["b"])
-        out.append(mlp_apply({"layers": rest}, x)[..., 0])
+        x = jax.nn.relu(f + matmul(action, first["w"][-act_dim:], matmul_dtype) + first["b"])
+        out.append(mlp_apply({"layers": rest}, x, matmul_dtype=matmul_dtype)[..., 0])
     return jnp.stack(out)
 
 
-def critic_apply(params: dict, obs: jax.Array, action: jax.Array) -> jax.Array:
+def critic_apply(params: dict, obs: jax.Array, action: jax.Array, matmul_dtype: str | None = None) -> jax.Array:
     """Q values of every ensemble member: obs (..., obs_dim), action (..., act_dim) -> (n_critics, ...)."""
-    return critic_apply_features(params, critic_obs_features(params, obs), action)
+    return critic_apply_features(params, critic_obs_features(params, obs, matmul_dtype), action, matmul_dtype)

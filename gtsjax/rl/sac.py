@@ -71,11 +71,16 @@ class SACConfig:
     """Rewards are multiplied by this inside the critic target."""
     action_scale: tuple[float, ...] = nets.GTS_ACTION_SCALE
     """Policy units -> env units per action component ([steer rad, throttle/brake])."""
+    matmul_dtype: str = "float32"
+    """Products of the update's wide layers: "float32", or "bfloat16" for mixed precision
+    (bfloat16 operands, float32 accumulation; `gtsjax.rl.networks.matmul`). Acting is always float32."""
 
     def __post_init__(self):
         # A list (e.g. from a config.json) means per-action targets too, and must stay hashable.
         if isinstance(self.target_entropy, list):
             object.__setattr__(self, "target_entropy", tuple(self.target_entropy))
+        if self.matmul_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"SACConfig.matmul_dtype must be 'float32' or 'bfloat16', got {self.matmul_dtype!r}")
 
 
 @struct.dataclass
@@ -144,9 +149,9 @@ def _sample_with_entropy_term(key: jax.Array, actor_params, obs: jax.Array, alph
     """(a, log_prob, alpha log pi(a|s)): a ~ pi(s) (..., act_dim); log_prob (...) summed over the
     components, or (..., act_dim) with per-action temperatures; the weighted term is (...)."""
     if per_action_temperature(config):
-        a, logp = nets.actor_sample_per_action(key, actor_params, obs)
+        a, logp = nets.actor_sample_per_action(key, actor_params, obs, config.matmul_dtype)
         return a, logp, jnp.sum(alpha * logp, axis=-1)
-    a, logp = nets.actor_sample(key, actor_params, obs)
+    a, logp = nets.actor_sample(key, actor_params, obs, config.matmul_dtype)
     return a, logp, alpha * logp
 
 
@@ -204,7 +209,7 @@ def critic_target(
 
     alpha: () or, with per-action temperatures, (act_dim,)."""
     next_a, _, ent_term = _sample_with_entropy_term(key, actor_params, batch.next_obs, alpha, config)
-    q_next = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, next_a), axis=0)
+    q_next = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, next_a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
     y = config.reward_scale * batch.reward + config.gamma * mask * (q_next - ent_term)
     return jax.lax.stop_gradient(y)
@@ -226,12 +231,12 @@ def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params
     sg_alpha = jax.lax.stop_gradient(alpha)
     y = critic_target(k_next, actor_params, target_critic_params, sg_alpha, batch, config)
     # The critics see the same observations in both terms: their first-layer obs product is shared.
-    feats = nets.critic_obs_features(critic_params, batch.obs)
-    q = nets.critic_apply_features(critic_params, feats, batch.action)
+    feats = nets.critic_obs_features(critic_params, batch.obs, config.matmul_dtype)
+    q = nets.critic_apply_features(critic_params, feats, batch.action, config.matmul_dtype)
     critic_loss = jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1))
     a_pi, logp, ent_term = _sample_with_entropy_term(k_pi, actor_params, batch.obs, sg_alpha, config)
     sg = jax.lax.stop_gradient
-    q_pi = jnp.min(nets.critic_apply_features(sg(critic_params), sg(feats), a_pi), axis=0)
+    q_pi = jnp.min(nets.critic_apply_features(sg(critic_params), sg(feats), a_pi, config.matmul_dtype), axis=0)
     actor_loss = jnp.mean(ent_term - q_pi)
     if per_action_temperature(config):
         # (act_dim,): each component's mean log-probability against its own target.

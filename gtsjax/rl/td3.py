@@ -48,6 +48,13 @@ class TD3Config:
     """Rewards are multiplied by this inside the critic target."""
     action_scale: tuple[float, ...] = nets.GTS_ACTION_SCALE
     """Policy units -> env units per action component."""
+    matmul_dtype: str = "float32"
+    """Products of the update's wide layers: "float32" or "bfloat16" (mixed precision, as
+    `SACConfig.matmul_dtype`). Acting is always float32."""
+
+    def __post_init__(self):
+        if self.matmul_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"TD3Config.matmul_dtype must be 'float32' or 'bfloat16', got {self.matmul_dtype!r}")
 
 
 @struct.dataclass
@@ -78,7 +85,7 @@ def td3_init(key: jax.Array, config: TD3Config, obs_dim: int, act_dim: int) -> T
 
 def target_action(key: jax.Array, target_actor_params, next_obs: jax.Array, config: TD3Config) -> jax.Array:
     """Smoothed target action clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, policy_noise^2)."""
-    mu = nets.det_actor_apply(target_actor_params, next_obs)
+    mu = nets.det_actor_apply(target_actor_params, next_obs, config.matmul_dtype)
     eps = config.policy_noise * jax.random.normal(key, mu.shape, mu.dtype)
     return jnp.clip(mu + jnp.clip(eps, -config.noise_clip, config.noise_clip), -1.0, 1.0)
 
@@ -86,7 +93,7 @@ def target_action(key: jax.Array, target_actor_params, next_obs: jax.Array, conf
 def critic_target(key, target_actor_params, target_critic_params, batch: Transition, config: TD3Config):
     """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~)."""
     a = target_action(key, target_actor_params, batch.next_obs, config)
-    q = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, a), axis=0)
+    q = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
     return jax.lax.stop_gradient(config.reward_scale * batch.reward + config.gamma * mask * q)
 
@@ -96,7 +103,7 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
     y = critic_target(key, state.target_actor_params, state.target_critic_params, batch, config)
 
     def critic_loss(cp):
-        q = nets.critic_apply(cp, batch.obs, batch.action)
+        q = nets.critic_apply(cp, batch.obs, batch.action, config.matmul_dtype)
         return jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1)), jnp.mean(q)
 
     (lc, q_mean), g = jax.value_and_grad(critic_loss, has_aux=True)(state.critic_params)
@@ -105,8 +112,8 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
 
     def actor_step(_):
         def actor_loss(ap):
-            a = nets.det_actor_apply(ap, batch.obs)
-            return -jnp.mean(nets.critic_apply(critic_p, batch.obs, a)[0])  # Q1 only, as in TD3
+            a = nets.det_actor_apply(ap, batch.obs, config.matmul_dtype)
+            return -jnp.mean(nets.critic_apply(critic_p, batch.obs, a, config.matmul_dtype)[0])  # Q1 only, as in TD3
 
         la, ga = jax.value_and_grad(actor_loss)(state.actor_params)
         u, aos = opt.update(ga, state.actor_opt_state, state.actor_params)

@@ -100,6 +100,10 @@ class TrainConfig:
     """Polyak rate."""
     reward_scale: float = 1.0
     """Reward multiplier inside the critic target."""
+    matmul_dtype: str = "float32"
+    """Products of the learner's wide layers in its updates: "float32", or "bfloat16" for mixed
+    precision (bfloat16 operands; float32 accumulation, parameters and optimiser; faster on CPUs
+    with AMX or AVX512-BF16 and on GPUs, docs/benchmarks.md). Acting and evaluation stay float32."""
     norm_steps: int = 100
     """World steps of AI-driven (noisy) rollouts whose states fit the observation z-score."""
     wall_friction: float | None = None
@@ -131,10 +135,12 @@ class TrainConfig:
             return SACConfig(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
                              batch_size=self.batch_size, init_alpha=self.init_alpha,
                              reward_scale=self.reward_scale, target_entropy=self.target_entropy,
-                             lr_end=self.lr_end, lr_decay_updates=self.lr_decay_updates)
+                             lr_end=self.lr_end, lr_decay_updates=self.lr_decay_updates,
+                             matmul_dtype=self.matmul_dtype)
         if self.algo == "td3":
             return TD3Config(hidden=self.hidden, lr=self.lr, gamma=self.gamma, tau=self.tau,
-                             batch_size=self.batch_size, reward_scale=self.reward_scale)
+                             batch_size=self.batch_size, reward_scale=self.reward_scale,
+                             matmul_dtype=self.matmul_dtype)
         raise ValueError(f"algo must be 'sac' or 'td3', got {self.algo!r}")
 
 
