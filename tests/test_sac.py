@@ -528,7 +528,7 @@ def test_mixed_matmul_is_the_float32_product_of_bfloat16_rounded_operands_forwar
     assert np.abs(np.asarray(y) - x @ w).max() > 1e-3
 
 
-@pytest.mark.parametrize("rows", [64, 37])
+@pytest.mark.parametrize("rows", [64, 37, 24, 100])  # blocks of 16, 1, 8 and 4 rows
 def test_physical_transpose_is_the_transpose(rows):
     x = jnp.arange(rows * 24, dtype=jnp.float32).reshape(rows, 24)
     np.testing.assert_array_equal(jax.jit(nets._physical_transpose)(x), x.T)
@@ -540,10 +540,15 @@ def test_matmul_keeps_narrow_products_in_float32_and_rejects_unknown_dtypes():
     head = jnp.asarray(rng.normal(size=(64, 1)), jnp.float32)  # a critic's output layer
     wide = jnp.asarray(rng.normal(size=(64, 64)), jnp.float32)
     np.testing.assert_array_equal(nets.matmul(x, head, "bfloat16"), x @ head)
+    a = x[:, :2]
+    act_share = jnp.asarray(rng.normal(size=(2, 64)), jnp.float32)  # the action's share of a first layer
+    np.testing.assert_array_equal(nets.matmul(a, act_share, "bfloat16"), a @ act_share)
     assert float(jnp.max(jnp.abs(nets.matmul(x, wide, "bfloat16") - x @ wide))) > 1e-3
     np.testing.assert_array_equal(nets.matmul(x, wide, "float32"), x @ wide)
     with pytest.raises(ValueError, match="matmul_dtype"):
         nets.matmul(x, wide, "float16")
+    with pytest.raises(TypeError, match="float32 operands"):
+        nets.mixed_matmul(x.astype(jnp.bfloat16), wide)
     with pytest.raises(ValueError, match="SACConfig.matmul_dtype"):
         sac.SACConfig(matmul_dtype="float16")
     with pytest.raises(ValueError, match="TD3Config.matmul_dtype"):
@@ -565,12 +570,28 @@ def test_bfloat16_sac_losses_and_gradients_track_the_float32_ones():
     v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(g)]) for g in (g32, g16))
     cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
     assert 0.999 < cos and float(jnp.max(jnp.abs(v16 - v32))) > 0  # close, and not the same program
-    # the update itself: finite, applied, and TD3 takes the same option
+    # the update itself: finite and applied
     new, m = sac.sac_update(jax.random.key(2), s, b, cfg16)
     assert int(new.step) == 1 and not bool(m["skipped"])
-    t_cfg = td3.TD3Config(hidden=(64, 64), action_scale=(1.0, 1.0), matmul_dtype="bfloat16")
-    t_new, t_m = td3.td3_update(jax.random.key(2), td3.td3_init(jax.random.key(0), t_cfg, 24, ACT), b, t_cfg)
-    assert int(t_new.step) == 1 and not bool(t_m["skipped"]) and np.isfinite(float(t_m["critic_loss"]))
+
+
+def test_bfloat16_td3_update_tracks_the_float32_one_critic_and_delayed_actor():
+    t32 = td3.TD3Config(hidden=(64, 64), action_scale=(1.0, 1.0))
+    t16 = dataclasses.replace(t32, matmul_dtype="bfloat16")
+    # from step 1, so that this update is a delayed-actor step (policy_delay 2)
+    s = td3.td3_init(jax.random.key(0), t32, 24, ACT).replace(step=jnp.int32(1))
+    b = make_batch(4, b=64, obs_dim=24)
+    (n32, m32), (n16, m16) = (td3.td3_update(jax.random.key(2), s, b, c) for c in (t32, t16))
+    assert bool(m16["actor_updated"]) and not bool(m16["skipped"]) and int(n16.step) == 2
+    for k in ("critic_loss", "actor_loss"):
+        assert abs(float(m16[k]) - float(m32[k])) <= 2e-2 * abs(float(m32[k])), k
+    for name in ("actor_params", "critic_params"):
+        d32 = jax.tree.map(lambda a, b: b - a, getattr(s, name), getattr(n32, name))
+        d16 = jax.tree.map(lambda a, b: b - a, getattr(s, name), getattr(n16, name))
+        v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(d)]) for d in (d32, d16))
+        cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
+        # Adam's first step is sign(g) * lr: signs of the bfloat16 gradients agree almost everywhere
+        assert cos > 0.9 and float(jnp.max(jnp.abs(v16 - v32))) > 0, (name, cos)
 
 
 # --------------------------------------------------------------------------------- learning smoke

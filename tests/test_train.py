@@ -240,6 +240,11 @@ def test_matmul_dtype_option_reaches_the_learner_and_defaults_to_float32():
     assert parse("--algo", "td3", "--matmul-dtype", "bfloat16").learner_config().matmul_dtype == "bfloat16"
     with pytest.raises(SystemExit):
         parse("--matmul-dtype", "float16")
+    # a run saved before the option existed resumes as float32
+    from gtsjax.rl.loop import _jsonable, saved_config
+    before = {k: v for k, v in _jsonable(TINY).items() if k != "matmul_dtype"}
+    assert saved_config(before) == _jsonable(TINY) and _jsonable(TINY)["matmul_dtype"] == "float32"
+    assert saved_config(before) != _jsonable(dataclasses.replace(TINY, matmul_dtype="bfloat16"))
 
 
 def test_lr_end_decays_over_the_updates_of_the_total_steps():

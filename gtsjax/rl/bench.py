@@ -6,7 +6,10 @@
 with the state donated) on obs_dim=96, act_dim=2, 2 x 256 networks, warm-up and compile excluded,
 the median of several timed repeats. brax's own SAC update (its losses, `gradient_update_fn` and the
 `sgd_step` of brax/training/agents/sac/train.py, sequential alpha -> critic -> actor) runs in the same
-process on the same sizes when brax is importable.
+process on the same sizes when brax is importable. Ours runs twice, with float32 products and with
+mixed precision (`SACConfig.matmul_dtype = "bfloat16"`); brax's runs in float32, so only the
+float32 row's `ratio_vs_brax` compares like with like, and the mixed row's ratio is named
+`ratio_vs_brax_float32`.
 """
 
 from __future__ import annotations
@@ -111,8 +114,8 @@ def _brax_step(batch_size: int):
 def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
               matmul_dtypes=("float32", "bfloat16")) -> list[dict]:
     """[{impl, batch, matmul_dtype, updates_per_s}] for our SAC (once per matmul dtype) and, when
-    importable, brax's (float32), on the same sizes, timed in alternating windows; our rows carry
-    `ratio_vs_brax` when brax ran."""
+    importable, brax's (float32), on the same sizes, timed in alternating windows. When brax ran,
+    our float32 row carries `ratio_vs_brax` and a mixed-precision row `ratio_vs_brax_float32`."""
     out = []
     for b in batches:
         steps = {f"gtsjax/{d}": _ours_step(b, d) for d in matmul_dtypes}
@@ -125,7 +128,8 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
             r = rates[f"gtsjax/{d}"]
             out.append({"impl": "gtsjax", "batch": b, "matmul_dtype": d, "updates_per_s": round(r, 2)})
             if "brax" in rates:
-                out[-1]["ratio_vs_brax"] = round(r / rates["brax"], 3)
+                key = "ratio_vs_brax" if d == "float32" else "ratio_vs_brax_float32"
+                out[-1][key] = round(r / rates["brax"], 3)
         if "brax" in rates:
             out.append({"impl": "brax", "batch": b, "matmul_dtype": "float32", "updates_per_s": round(rates["brax"], 2)})
     return out

@@ -44,7 +44,7 @@ def register(sub):
     t.add_argument("--matmul-dtype", choices=["float32", "bfloat16"], default=None,
                    help="products of the learner's wide layers in its updates (default: the preset's, "
                         "float32); bfloat16: mixed precision, float32 accumulation and parameters, "
-                        "faster on CPUs with AMX/AVX512-BF16 and on GPUs")
+                        "faster on CPUs with AMX/AVX512-BF16; --resume needs the same value")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 

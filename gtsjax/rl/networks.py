@@ -13,13 +13,14 @@ Params layout (all float32):
                 vmapped: on XLA CPU a batched (vmapped) 4096 x 256 x 256 product measured ~30 %
                 slower than two separate ones, and stacked weights need slicing copies).
 
-Matrix products: every apply function takes `matmul_dtype`, None (or "float32") for float32
+Matrix products: every function the updates use takes `matmul_dtype`, None (or "float32") for float32
 products, or "bfloat16" for mixed precision: the wide products (both sides >= `MIXED_MIN_WIDTH`:
 the first and hidden layers) read bfloat16 copies of their operands and accumulate in float32,
 forward and backward (`mixed_matmul`); parameters, optimiser states, biases, activations and the
-narrow products (the action's share of the critics' first layer, the output heads) stay float32.
-On CPUs with AMX or AVX512-BF16 (XLA CPU's YNNPACK kernels) and on GPUs this runs the products
-2-3x faster; the cost is bfloat16's 8-bit mantissa in those products (docs/benchmarks.md).
+narrow products (the action's share of the critics' first layer, the output heads) stay float32;
+acting (`actor_act`, `det_actor_apply` in `td3_act`) is float32. On CPUs with AMX or AVX512-BF16
+XLA CPU's YNNPACK kernels run these products several times faster (docs/benchmarks.md); the
+cost is bfloat16's 8 significant bits in those products.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def _physical_transpose(x: jax.Array) -> jax.Array:
 
     XLA folds a plain transpose into the product that reads it, and XLA CPU runs a bfloat16
     product whose left operand contracts its first axis in float32 off the fast kernels (~3x
-    slower); a transpose of a 3-d view is not folded, so the product gets a row-major operand.
+    slower); a transpose of a 3-d view is not folded (observed with the pinned jax/jaxlib 0.10.2),
+    so the product gets a row-major operand.
     """
     b, n = x.shape
     c = math.gcd(b, 16)  # rows per block of the view (an odd batch falls back to a plain transpose)
@@ -106,10 +108,12 @@ def mixed_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
     Forward and both backward products (dx = g w^T, dw = x^T g) read bfloat16 copies and
     accumulate in float32, each in the operand layout XLA CPU's bfloat16 kernels take.
     """
-    return _bf16_dot(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16))
+    return _mixed_fwd(x, w)[0]
 
 
 def _mixed_fwd(x, w):
+    if not x.dtype == w.dtype == jnp.float32:  # the backward returns float32 cotangents
+        raise TypeError(f"mixed_matmul takes float32 operands, got {x.dtype} and {w.dtype}")
     xb, wb = x.astype(jnp.bfloat16), w.astype(jnp.bfloat16)
     return _bf16_dot(xb, wb), (xb, wb)
 
