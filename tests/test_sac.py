@@ -651,3 +651,14 @@ def test_sac_learns_point_mass(matmul_dtype):
     best = _rollout_return(ek, lambda k, o: -jnp.sign(o) * jnp.minimum(1.0, jnp.abs(o) / 0.1))
     print(f"random {rand:.2f} learned {learned:.2f} best {best:.2f}")
     assert learned > -3.0 > rand + 5.0  # random is about -11, optimal about -1.7
+
+
+def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
+    from gtsjax.rl.bench import bench_sac
+
+    rows = bench_sac(batches=(16,), seconds=0.05, repeats=1)
+    ours = [r for r in rows if r["impl"] == "gtsjax"]
+    assert [r["matmul_dtype"] for r in ours] == ["float32", "bfloat16"]
+    assert all(r["batch"] == 16 and r["updates_per_s"] > 0 for r in ours)
+    if not any(r["impl"] == "brax" for r in rows):  # brax is not a dependency of the project
+        assert not any(k.startswith("ratio") for r in rows for k in r)

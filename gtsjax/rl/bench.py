@@ -14,7 +14,9 @@ float32 row's `ratio_vs_brax` compares like with like, and the mixed row's ratio
 
 from __future__ import annotations
 
+import contextlib
 import statistics
+import sys
 import time
 
 import jax
@@ -120,7 +122,10 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
     for b in batches:
         steps = {f"gtsjax/{d}": _ours_step(b, d) for d in matmul_dtypes}
         try:
-            steps["brax"] = _brax_step(b)
+            # brax's imports of mujoco print "Failed to import warp" lines to stdout, which would
+            # break the JSON that `gtsjax bench sac --json` prints there.
+            with contextlib.redirect_stdout(sys.stderr):
+                steps["brax"] = _brax_step(b)
         except ImportError:
             pass
         rates = interleaved_rates(steps, seconds, repeats)
