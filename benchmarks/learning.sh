@@ -9,7 +9,7 @@
 # H_STEER,H_THROTTLE gives each action its own temperature);
 # LR_END=<lr> decays SAC's learning rate linearly to lr over the preset's total steps (preset:
 # constant); GREEDY=<N> lets N of the 16 cars act with the deterministic policy (preset 4);
-# WALL_MARGIN=<m> charges the wall penalty also within m metres of a wall (preset 0.3; 0: the paper's);
+# WALL_MARGIN=<m> charges the wall penalty also within m metres of a wall (preset 0.2; 0: the paper's);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); OUT=<dir> the output folder
 # (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once).

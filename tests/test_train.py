@@ -311,9 +311,9 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     parsed = build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.5", "--c-w-after", "1000:0.06"])
     cfg = _cfg(parsed)
     assert cfg.stage1_wall_margin == 0.5
-    # the cpu preset carries 0.3 m (docs/results.md), the paper preset the paper's contact-only flag
-    assert (PRESETS["cpu"].stage1_wall_margin, PRESETS["paper"].stage1_wall_margin) == (0.3, 0.0)
-    assert _cfg(build_parser().parse_args(["train", "--out", "x"])).stage1_wall_margin == 0.3
+    # the cpu preset carries 0.2 m (docs/results.md), the paper preset the paper's contact-only flag
+    assert (PRESETS["cpu"].stage1_wall_margin, PRESETS["paper"].stage1_wall_margin) == (0.2, 0.0)
+    assert _cfg(build_parser().parse_args(["train", "--out", "x"])).stage1_wall_margin == 0.2
     assert _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0"])).stage1_wall_margin == 0.0
     # a curriculum keeps the paper's reward, and its config says so (older curriculum runs resume)
     assert _cfg(build_parser().parse_args(["train", "--out", "x", "--curriculum", "agent3"])).stage1_wall_margin == 0.0
