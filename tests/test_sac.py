@@ -570,9 +570,12 @@ def test_bfloat16_sac_losses_and_gradients_track_the_float32_ones():
     v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(g)]) for g in (g32, g16))
     cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
     assert 0.999 < cos and float(jnp.max(jnp.abs(v16 - v32))) > 0  # close, and not the same program
-    # the update itself: finite and applied
+    # the update itself: finite and applied, also with one temperature per action
     new, m = sac.sac_update(jax.random.key(2), s, b, cfg16)
     assert int(new.step) == 1 and not bool(m["skipped"])
+    per = dataclasses.replace(cfg16, target_entropy=(-1.0, -1.0))
+    new, m = sac.sac_update(jax.random.key(2), sac.sac_init(jax.random.key(0), per, 24, ACT), b, per)
+    assert int(new.step) == 1 and not bool(m["skipped"]) and new.log_alpha.shape == (ACT,)
 
 
 def test_bfloat16_td3_update_tracks_the_float32_one_critic_and_delayed_actor():
@@ -662,3 +665,34 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
     assert all(r["batch"] == 16 and r["updates_per_s"] > 0 for r in ours)
     if not any(r["impl"] == "brax" for r in rows):  # brax is not a dependency of the project
         assert not any(k.startswith("ratio") for r in rows for k in r)
+    else:  # the mixed row's ratio says that it is against brax's float32
+        assert "ratio_vs_brax" in ours[0] and "ratio_vs_brax_float32" in ours[1]
+
+
+def _dot_operand_types(hlo: str) -> list[tuple[str, ...]]:
+    """The element types of every dot's operands in compiled HLO text, looked up per computation."""
+    import re
+
+    out, defs = [], {}
+    for line in hlo.splitlines():
+        if line.rstrip().endswith("{"):
+            defs = {m.group(1): m.group(2) for m in re.finditer(r"(\w[\w.\-]*): (\w+)\[", line)}
+        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (\w+)\[", line)
+        if m:
+            defs[m.group(1)] = m.group(2)
+        d = re.search(r" dot\(%([\w.\-]+), %([\w.\-]+)\)", line)
+        if d:
+            out.append((defs.get(d.group(1)), defs.get(d.group(2))))
+    return out
+
+
+def test_mixed_matmul_gradient_compiles_every_product_with_bfloat16_operands():
+    # The speed of mixed precision rests on XLA keeping all three products (forward, dx, dw) in
+    # bfloat16; written plainly, XLA CPU upcasts the backward ones to float32.
+    x, w = jnp.ones((256, 256), jnp.float32), jnp.ones((256, 256), jnp.float32)
+    f = jax.jit(jax.grad(lambda x, w: jnp.sum(nets.mixed_matmul(x, w) ** 2), argnums=(0, 1)))
+    types = _dot_operand_types(f.lower(x, w).compile().as_text())
+    assert len(types) == 3 and all(t == ("bf16", "bf16") for t in types), types
+    plain = jax.jit(jax.grad(lambda x, w: jnp.sum(jnp.dot(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16),
+                                                              preferred_element_type=jnp.float32) ** 2), argnums=(0, 1)))
+    assert any(t != ("bf16", "bf16") for t in _dot_operand_types(plain.lower(x, w).compile().as_text()))

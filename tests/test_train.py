@@ -306,7 +306,7 @@ def test_the_cpu_preset_trains_stage1_with_its_own_wall_weight_and_the_paper_pre
 def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(tmp_path):
     from gtsjax.cli import UserError, build_parser
     from gtsjax.rl.cli import _cfg, _wall_weight_stages
-    from gtsjax.rl.loop import _jsonable, saved_stages, stage1_only
+    from gtsjax.rl.loop import _jsonable, saved_config, saved_stages, stage1_only
 
     parsed = build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.5", "--c-w-after", "1000:0.06"])
     cfg = _cfg(parsed)
@@ -315,6 +315,13 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     assert (PRESETS["cpu"].stage1_wall_margin, PRESETS["paper"].stage1_wall_margin) == (0.2, 0.0)
     assert _cfg(build_parser().parse_args(["train", "--out", "x"])).stage1_wall_margin == 0.2
     assert _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0"])).stage1_wall_margin == 0.0
+    # a cpu run saved while the preset carried 0.3 m (and before matmul_dtype existed) resumes
+    # with --wall-margin 0.3, and not without it
+    old_run = {k: v for k, v in _jsonable(dataclasses.replace(PRESETS["cpu"], stage1_wall_margin=0.3)).items()
+               if k != "matmul_dtype"}
+    with_flag = _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.3"]))
+    assert saved_config(old_run) == _jsonable(with_flag)
+    assert saved_config(old_run) != _jsonable(_cfg(build_parser().parse_args(["train", "--out", "x"])))
     # a curriculum keeps the paper's reward, and its config says so (older curriculum runs resume)
     assert _cfg(build_parser().parse_args(["train", "--out", "x", "--curriculum", "agent3"])).stage1_wall_margin == 0.0
     first, late = _wall_weight_stages(parsed, cfg)  # a late weight change keeps the margin
