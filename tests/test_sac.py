@@ -505,6 +505,12 @@ def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
 # ------------------------------------------------------------------------------- mixed precision
 
 
+def _cosine_and_max_diff(tree_a, tree_b) -> tuple[float, float]:
+    """Cosine similarity and largest absolute difference of two pytrees flattened to vectors."""
+    a, b = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(t)]) for t in (tree_a, tree_b))
+    return float(a @ b / (jnp.linalg.norm(a) * jnp.linalg.norm(b))), float(jnp.max(jnp.abs(b - a)))
+
+
 def _bf16_rounded(x):
     return np.asarray(jnp.asarray(x, jnp.float32).astype(jnp.bfloat16).astype(jnp.float32), np.float64)
 
@@ -567,9 +573,8 @@ def test_bfloat16_sac_losses_and_gradients_track_the_float32_ones():
 
     (l32, g32), (l16, g16) = grads(cfg32), grads(cfg16)
     assert abs(float(l16) - float(l32)) <= 2e-2 * abs(float(l32))
-    v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(g)]) for g in (g32, g16))
-    cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
-    assert 0.999 < cos and float(jnp.max(jnp.abs(v16 - v32))) > 0  # close, and not the same program
+    cos, diff = _cosine_and_max_diff(g32, g16)
+    assert 0.999 < cos and diff > 0  # close, and not the same program
     # the update itself: finite and applied, also with one temperature per action
     new, m = sac.sac_update(jax.random.key(2), s, b, cfg16)
     assert int(new.step) == 1 and not bool(m["skipped"])
@@ -591,10 +596,9 @@ def test_bfloat16_td3_update_tracks_the_float32_one_critic_and_delayed_actor():
     for name in ("actor_params", "critic_params"):
         d32 = jax.tree.map(lambda a, b: b - a, getattr(s, name), getattr(n32, name))
         d16 = jax.tree.map(lambda a, b: b - a, getattr(s, name), getattr(n16, name))
-        v32, v16 = (jnp.concatenate([x.ravel() for x in jax.tree.leaves(d)]) for d in (d32, d16))
-        cos = float(v32 @ v16 / (jnp.linalg.norm(v32) * jnp.linalg.norm(v16)))
+        cos, diff = _cosine_and_max_diff(d32, d16)
         # Adam's first step is sign(g) * lr: signs of the bfloat16 gradients agree almost everywhere
-        assert cos > 0.9 and float(jnp.max(jnp.abs(v16 - v32))) > 0, (name, cos)
+        assert cos > 0.9 and diff > 0, (name, cos)
 
 
 # --------------------------------------------------------------------------------- learning smoke

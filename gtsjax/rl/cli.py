@@ -41,6 +41,7 @@ def register(sub):
     t.add_argument("--wall-friction", type=float, default=None, metavar="MU",
                    help="scrape friction of the wall contact in training and its evaluations: along-wall "
                         "speed lost per unit of normal speed change (default: the car's 0.15, assumed)")
+    # the values of networks.MATMUL_DTYPES, written out: importing it would load jax for --help
     t.add_argument("--matmul-dtype", choices=["float32", "bfloat16"], default=None,
                    help="products of the learner's wide layers in its updates (default: the preset's, "
                         "float32); bfloat16: mixed precision, float32 accumulation and parameters, "

@@ -78,10 +78,17 @@ def mlp_init(key: jax.Array, sizes: Sequence[int]) -> dict:
     return {"layers": [{"w": l["w"] / math.sqrt(a), "b": l["b"] / math.sqrt(a)} for l, (a, _) in zip(u, pairs)]}
 
 
-MATMUL_DTYPES = (None, "float32", "bfloat16")
+#: The learner configs' `matmul_dtype` values (`matmul` also takes None for float32).
+MATMUL_DTYPES = ("float32", "bfloat16")
 #: Products narrower than this on either side stay float32 in mixed precision (they are cheap, and
 #: the output heads set the Q values and action means the losses compare directly).
 MIXED_MIN_WIDTH = 16
+
+
+def check_matmul_dtype(owner: str, value) -> None:
+    """ValueError naming `owner` (e.g. "SACConfig.matmul_dtype") unless value is in MATMUL_DTYPES."""
+    if value not in MATMUL_DTYPES:
+        raise ValueError(f"{owner} must be 'float32' or 'bfloat16', got {value!r}")
 
 
 def _physical_transpose(x: jax.Array) -> jax.Array:
@@ -134,8 +141,8 @@ mixed_matmul.defvjp(_mixed_fwd, _mixed_bwd)
 def matmul(x: jax.Array, w: jax.Array, matmul_dtype: str | None = None) -> jax.Array:
     """x (..., n_in) @ w (n_in, n_out): float32, or mixed precision (`mixed_matmul`) when
     matmul_dtype is "bfloat16" and both n_in and n_out are at least `MIXED_MIN_WIDTH`."""
-    if matmul_dtype not in MATMUL_DTYPES:
-        raise ValueError(f"matmul_dtype must be one of {MATMUL_DTYPES}, got {matmul_dtype!r}")
+    if matmul_dtype is not None:
+        check_matmul_dtype("matmul_dtype", matmul_dtype)
     if (matmul_dtype == "bfloat16" and min(w.shape) >= MIXED_MIN_WIDTH
             and x.dtype == w.dtype == jnp.float32):
         return mixed_matmul(x, w)

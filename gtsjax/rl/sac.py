@@ -79,8 +79,7 @@ class SACConfig:
         # A list (e.g. from a config.json) means per-action targets too, and must stay hashable.
         if isinstance(self.target_entropy, list):
             object.__setattr__(self, "target_entropy", tuple(self.target_entropy))
-        if self.matmul_dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"SACConfig.matmul_dtype must be 'float32' or 'bfloat16', got {self.matmul_dtype!r}")
+        nets.check_matmul_dtype("SACConfig.matmul_dtype", self.matmul_dtype)
 
 
 @struct.dataclass

@@ -53,8 +53,7 @@ class TD3Config:
     `SACConfig.matmul_dtype`). Acting is always float32."""
 
     def __post_init__(self):
-        if self.matmul_dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"TD3Config.matmul_dtype must be 'float32' or 'bfloat16', got {self.matmul_dtype!r}")
+        nets.check_matmul_dtype("TD3Config.matmul_dtype", self.matmul_dtype)
 
 
 @struct.dataclass
