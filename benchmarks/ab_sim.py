@@ -8,7 +8,9 @@ scenario) for each size ("80" = 4 x 20 x 1 with 50-step chunks, "4096" = 1 x 409
 options given, in 7 alternating timing windows per variant (`gtsjax.bench.interleaved_rates`,
 so machine noise hits all variants alike), and prints the median ego steps/s. To compare two
 versions of the code, run it alternately from both checkouts
-(`PYTHONPATH=<other checkout> python benchmarks/ab_sim.py ...`), several times each.
+(`PYTHONPATH=<other checkout> python benchmarks/ab_sim.py ...`), several times each. The env
+has its default substeps (5 since session 12; the A/B figures in docs/benchmarks.md before
+that section ran 10).
 """
 
 import json

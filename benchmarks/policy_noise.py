@@ -24,7 +24,7 @@ import numpy as np
 from gtsjax.env import Env
 from gtsjax.rl import networks as nets
 from gtsjax.rl.policy import load_policy
-from gtsjax.rl.train import trained_vehicle
+from gtsjax.rl.train import trained_substeps, trained_vehicle
 from gtsjax.sensors.observation import OBS_DIM
 from gtsjax.track import get_track
 
@@ -48,7 +48,7 @@ def visited_states(policy, cars=8, steps=1200, seed=3):
     if meta["algo"] != "sac":
         raise SystemExit(f"{policy}: a {meta['algo']} policy has no exploration noise to measure")
     track = get_track("expressway")
-    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
+    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0, substeps=trained_substeps(meta))
     params = env.default_params(track, vehicle=trained_vehicle(meta))  # the car it was trained with
 
     @jax.jit

@@ -49,7 +49,7 @@ def cmd_bench(args):
 
         if args.devices is not None and args.devices < 1:
             raise UserError(f"--devices: expected a count >= 1, got {args.devices}")
-        if args.substeps < 1:
+        if args.substeps is not None and args.substeps < 1:
             raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
         # Default: one CPU device per core, unless JAX_NUM_CPU_DEVICES or XLA_FLAGS' host device
         # count say otherwise, or jax has already started (then: the devices it has); on a GPU
@@ -76,7 +76,8 @@ def cmd_bench(args):
         if args.quick:
             configs = ((4, 20, 1), (4, 20, 0))
         rows = bench_sim(_load_track(args), configs=configs, chunk=args.chunk, repeats=args.repeats,
-                         devices=(1, n_dev) if n_dev > 1 else (1,), substeps=args.substeps)
+                         devices=(1, n_dev) if n_dev > 1 else (1,),
+                         **({} if args.substeps is None else {"substeps": args.substeps}))
     elif args.what == "sac":
         from gtsjax.rl.bench import bench_replay_insert, bench_sac
 
@@ -115,9 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--chunk", type=int, default=50, help="steps per timed chunk")
     b.add_argument("--repeats", type=int, default=5)
     b.add_argument("--car-steps", type=float, default=1e6, help="fuzz: car-steps to run")
-    b.add_argument("--substeps", type=int, default=10,
-                   help="sim only: physics substeps per 0.1 s step (default 10, the env's; "
-                        "docs/benchmarks.md compares 5)")
+    b.add_argument("--substeps", type=int, default=None,
+                   help="sim only: physics substeps per 0.1 s step (default: the env's, 5; "
+                        "docs/benchmarks.md compares 10)")
     b.add_argument("--devices", type=int, default=None,
                    help="sim: also run every configuration sharded over this many devices, or the "
                         "largest count that divides its groups (default: one CPU device per core, "

@@ -69,7 +69,7 @@ def test_wall_clearance_stats_count_contacts_and_near_misses():
     assert s["clearance_pct_m"]["50"] == 0.35
 
 
-def test_the_scripts_trace_a_saved_policy_with_the_car_it_was_trained_with(tmp_path, monkeypatch):
+def test_the_scripts_trace_a_saved_policy_with_the_car_and_substeps_it_was_trained_with(tmp_path, monkeypatch):
     import jax
 
     import gtsjax.evaluation as ev
@@ -79,13 +79,16 @@ def test_the_scripts_trace_a_saved_policy_with_the_car_it_was_trained_with(tmp_p
 
     actor = nets.actor_init(jax.random.key(3), OBS_DIM, 2, (16, 16))
     save_policy(tmp_path, actor, ObsNormalizer.identity(),
-                {"algo": "sac", "hidden": [16, 16], "action_scale": [0.5236, 1.0], "config": {"wall_friction": 0.6}})
-    seen = []
+                {"algo": "sac", "hidden": [16, 16], "action_scale": [0.5236, 1.0],
+                 "config": {"wall_friction": 0.6, "substeps": 4}})
+    seen, envs = [], []
     orig = ev.time_trial_params
-    monkeypatch.setattr(ev, "time_trial_params", lambda *a, **kw: seen.append(kw["vehicle"]) or orig(*a, **kw))
+    monkeypatch.setattr(ev, "time_trial_params",
+                        lambda *a, **kw: seen.append(kw["vehicle"]) or envs.append(a[0]) or orig(*a, **kw))
     clear, rho = wall_clearance.rollout(tmp_path, "procedural:1", cars=2, steps=wall_clearance.SKIP + 20)
     assert clear.shape == rho.shape == (20, 2) and np.all(np.isfinite(clear))
     track, s, d, hit, v, kappa, a_lat = wall_contacts.contact_steps(tmp_path, "procedural:1", cars=2,
                                                                      steps=wall_contacts.SKIP + 20)
     assert s.shape == hit.shape == (20, 2) and track.name.startswith("procedural")
     assert len(seen) == 2 and all(abs(float(vp.wall_friction) - 0.6) < 1e-6 for vp in seen)
+    assert [e.substeps for e in envs] == [4, 4]  # and the physics substeps it was trained with

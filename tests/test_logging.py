@@ -318,7 +318,7 @@ def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
     actor = nets.actor_init(jax.random.key(3), OBS_DIM, 2, (16, 16))
     pol.save_policy(run, actor, ObsNormalizer.identity(),
                     {"algo": "sac", "hidden": [16, 16], "action_scale": [0.5236, 1.0], "step": 7,
-                     "config": {"wall_friction": 0.6}})  # trained with another scrape friction
+                     "config": {"wall_friction": 0.6, "substeps": 4}})  # another scrape friction and substeps
     out = tmp_path / "pol.mcap"
     record(RecordConfig(out=str(out), driver=str(run), scenario="stage1", steps=12, chunk=12))
     log = read_log(out, strict=True)
@@ -327,6 +327,7 @@ def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
     assert len(ident["sha256"]) == 64
     # recorded with the car it was trained with, and the log says so
     assert abs(float(log.metadata["gtsjax.vehicle"]["wall_friction"]) - 0.6) < 1e-6
+    assert log.run["env"]["substeps"] == 4  # ... and with its physics substeps
     again = resimulate(log)
     np.testing.assert_array_equal(again[0]["cars"]["x"], log.episodes[0].cars["x"])
     np.testing.assert_array_equal(again[0]["ego"]["action_steer"], log.episodes[0].ego["action_steer"])

@@ -75,22 +75,38 @@ def run(e, fk, act):
 
 
 act = jnp.full((6, 2), 0.5).at[4, 1].set(jnp.inf).at[1, 0].set(jnp.nan)  # one per shard
-se = ShardedEnv.create(env)
-st, outs, bad = run(se, jax.random.key, act)
-# Shard i is a plain env of 3 groups whose keys are fold_in(key, i).
-local = Env.for_track(tr, n_sims=1, n_egos=3, n_opponents=1, driver=scripted_driver)
-ref = [run(local, lambda k, i=i: jax.random.fold_in(jax.random.key(k), i), act[3 * i:3 * i + 3]) for i in range(2)]
-got = outs + jax.tree.leaves(st)
-want = [np.concatenate([np.asarray(a), np.asarray(b)]) for a, b in
-        zip(ref[0][1] + jax.tree.leaves(ref[0][0]), ref[1][1] + jax.tree.leaves(ref[1][0]))]
-same = len(got) == len(want) and all(np.array_equal(np.asarray(x), y, equal_nan=True) for x, y in zip(got, want))
+
+
+def against_local(substeps):
+    # Shard i against a plain env of 3 groups whose keys are fold_in(key, i): (sharded run's
+    # outputs, non-finite count, whether every array is equal, whether all agree to float32 rounding).
+    e = Env.for_track(tr, n_sims=1, n_egos=6, n_opponents=1, driver=scripted_driver, substeps=substeps)
+    st, outs, bad = run(ShardedEnv.create(e), jax.random.key, act)
+    local = Env.for_track(tr, n_sims=1, n_egos=3, n_opponents=1, driver=scripted_driver, substeps=substeps)
+    ref = [run(local, lambda k, i=i: jax.random.fold_in(jax.random.key(k), i), act[3 * i:3 * i + 3]) for i in range(2)]
+    got = outs + jax.tree.leaves(st)
+    want = [np.concatenate([np.asarray(a), np.asarray(b)]) for a, b in
+            zip(ref[0][1] + jax.tree.leaves(ref[0][0]), ref[1][1] + jax.tree.leaves(ref[1][0]))]
+    same = len(got) == len(want) and all(np.array_equal(np.asarray(x), y, equal_nan=True) for x, y in zip(got, want))
+    # to float32 rounding: floats within 1e-5 relative (positions are ~1e3 m), NaNs in the same
+    # places, everything else exact
+    close = len(got) == len(want) and all(
+        np.allclose(np.asarray(x), y, rtol=1e-5, atol=1e-6, equal_nan=True)
+        and np.array_equal(np.isnan(np.asarray(x)), np.isnan(y))
+        if np.issubdtype(np.asarray(x).dtype, np.floating) else np.array_equal(np.asarray(x), y)
+        for x, y in zip(got, want))
+    return outs, bad, same, close
+
+
+outs, bad, same, _ = against_local(10)  # the near wall projection (wall_window 0)
+_, _, same_default, close_default = against_local(env.substeps)
 # ... and the two shards' starts differ from each other and from the one-device world's.
-_, one_dev, _ = run(Env.for_track(tr, n_sims=1, n_egos=6, n_opponents=1, driver=scripted_driver), jax.random.key, act)
+_, one_dev, _ = run(Env.for_track(tr, n_sims=1, n_egos=6, n_opponents=1, driver=scripted_driver, substeps=10), jax.random.key, act)
 shards = sorted(d.id for d in outs[0].sharding.device_set)
 row = bench_config(tr, 1, 4, 1, chunk=3, repeats=1, min_seconds=0.0, devices=2)
 from gtsjax.bench.sim import bench_sim
 odd = [r["n_devices"] for r in bench_sim(tr, configs=((1, 3, 0),), chunk=2, repeats=1, devices=(1, 2))]
-print(json.dumps({"same": same, "bad": int(bad), "shards": shards, "row": row, "odd": odd,
+print(json.dumps({"same": same, "same_default": same_default, "close_default": close_default, "bad": int(bad), "shards": shards, "row": row, "odd": odd,
                   "halves_differ": not np.array_equal(np.asarray(outs[0][:3]), np.asarray(outs[0][3:])),
                   "differs_from_one_device": not np.array_equal(np.asarray(outs[0]), np.asarray(one_dev[0]))}))
 """
@@ -102,6 +118,10 @@ def test_two_cpu_devices_step_their_halves_as_independent_worlds():
                          capture_output=True, text=True).stdout
     res = json.loads(out.strip().splitlines()[-1])
     assert res["same"], "a shard's outputs or state differ from a plain env of its groups with the folded keys"
+    # With the default 5 substeps the wall projection searches (wall_window 3), and XLA compiles
+    # the sharded program's arithmetic a little differently: the same to float32 rounding (one
+    # ulp-sized difference in the achieved acceleration `ax` was seen), not always bit for bit.
+    assert res["close_default"]
     assert res["bad"] == 2  # one non-finite action on each shard, summed over the devices
     assert res["shards"] == [0, 1]
     assert res["odd"] == [1]  # 3 groups do not split over 2 devices: one row, on one
@@ -155,6 +175,7 @@ def test_bench_sim_default_devices_use_what_a_started_process_has(capsys):
     n = jax.device_count()
     assert sorted({r["n_devices"] for r in rows}) == sorted({1, _divisor_at_most(80, n)})
     assert [(r["n_egos"], r["opponents_per_ego"]) for r in rows if r["n_devices"] == 1] == [(80, 1), (80, 0)]
+    assert {r["substeps"] for r in rows} == {Env.substeps}
 
 
 def test_bench_sim_row_has_the_issue_keys():
@@ -162,9 +183,10 @@ def test_bench_sim_row_has_the_issue_keys():
 
     row = bench_config(get_track("expressway"), 1, 4, 2, chunk=2, repeats=1, min_seconds=0.0)
     assert {"n_egos", "opponents_per_ego", "ego_steps_per_s", "car_steps_per_s", "compile_s"} <= set(row)
-    assert (row["n_egos"], row["opponents_per_ego"], row["n_devices"], row["substeps"]) == (4, 2, 1, 10)
+    assert (row["n_egos"], row["opponents_per_ego"], row["n_devices"], row["substeps"]) == (4, 2, 1, Env.substeps)
     five = bench_config(get_track("expressway"), 1, 2, 0, chunk=2, repeats=1, min_seconds=0.0, substeps=5)
-    assert (five["substeps"], five["wall_window"], row["wall_window"]) == (5, 3, 0)  # the env ran them
+    ten = bench_config(get_track("expressway"), 1, 2, 0, chunk=2, repeats=1, min_seconds=0.0, substeps=10)
+    assert (five["substeps"], five["wall_window"], ten["wall_window"]) == (5, 3, 0)  # the env ran them
     assert row["ego_steps_per_s"] > 0 and row["finite"]
 
 
@@ -180,9 +202,9 @@ def test_sharded_env_exposes_the_plain_envs_static_fields_and_takes_flat_actions
     env = Env.for_track(tr, n_sims=2, n_egos=3, n_opponents=1, driver=scripted_driver)
     se = ShardedEnv.create(env, jax.devices()[:1])
     assert [getattr(se, k) for k in ("n_sims", "n_egos", "n_groups", "n_cars", "substeps", "lidar_window",
-                                     "wall_window", "driver", "observation_size", "action_size")] == \
+                                     "wall_window", "point_spacing", "wall_search", "driver", "observation_size", "action_size")] == \
         [getattr(env, k) for k in ("n_sims", "n_egos", "n_groups", "n_cars", "substeps", "lidar_window",
-                                   "wall_window", "driver", "observation_size", "action_size")]
+                                   "wall_window", "point_spacing", "wall_search", "driver", "observation_size", "action_size")]
     params = env.default_params(tr, scenario="stage2")
     st, _ = se.reset(jax.random.key(0), params)
     flat = jnp.linspace(-0.2, 0.2, 12)  # (G * 2,), as Env.step accepts
@@ -192,6 +214,11 @@ def test_sharded_env_exposes_the_plain_envs_static_fields_and_takes_flat_actions
 
 
 def test_bench_sim_default_substeps_are_the_envs():
+    import inspect
+
+    from gtsjax.bench.sim import bench_sim
     from gtsjax.cli import build_parser
 
-    assert build_parser().parse_args(["bench", "sim"]).substeps == Env.substeps
+    # unset on the command line (no jax import for --help), so bench_sim's default applies: the env's
+    assert build_parser().parse_args(["bench", "sim"]).substeps is None
+    assert inspect.signature(bench_sim).parameters["substeps"].default == Env.substeps

@@ -133,16 +133,25 @@ def test_the_substeps_search_only_where_a_car_can_outrun_one_point_spacing():
     from gtsjax.env import Env
     from gtsjax.env.world import wall_window_for
 
-    assert Env.for_track(get_track("expressway")).wall_window == 0  # 2 m spacing: 1.2 m per substep
+    import dataclasses
+
+    ten = Env.for_track(get_track("expressway"), substeps=10)
+    assert ten.wall_search == 0  # 2 m spacing: 1.2 m per substep at v_max
     assert [wall_window_for(ds, sub) for ds, sub in ((2.0, 10), (2.0, 5), (1.0, 10), (0.5, 10))] == [0, 3, 3, 4]
-    assert Env.for_track(get_track("expressway"), substeps=5).wall_window == 3
-    assert (Env().wall_window, Env(substeps=5).wall_window) == (0, 3)  # no track: the 2 m spacing
+    assert Env.for_track(get_track("expressway"), substeps=5).wall_search == 3
+    assert (Env(substeps=10).wall_search, Env(substeps=5).wall_search) == (0, 3)  # no track: 2 m
+    # derived again when a copy changes the substeps (a stale 0 would let 20 ms substeps outrun it)
+    assert dataclasses.replace(ten, substeps=5).wall_search == 3
+    assert dataclasses.replace(ten, wall_window=2, substeps=5).wall_search == 2  # set: kept
+    # a 1 m track keeps a search even at 10 substeps
+    assert dataclasses.replace(ten, point_spacing=1.0).wall_search == 3
 
 
 def test_wall_contact_rollout_is_bitwise_the_same_with_the_windowed_search():
-    """Random driving (a fifth of the ego steps in wall contact): the substeps' search-free
-    projection (`Env.wall_window` 0) changes no bit of a 150-step rollout of 64 groups against
-    the windowed search (`wall_window` 3, the path finer tracks or fewer substeps take)."""
+    """Random driving (a fifth of the ego steps in wall contact), 10 substeps: the substeps'
+    search-free projection (`Env.wall_search` 0) changes no bit of a 150-step rollout of 64
+    groups against the windowed search (`wall_window` 3, the path finer tracks or fewer
+    substeps, e.g. the default 5, take)."""
     import dataclasses
 
     from gtsjax.env import Env
@@ -162,8 +171,8 @@ def test_wall_contact_rollout_is_bitwise_the_same_with_the_windowed_search():
         st, _ = env.reset(jax.random.key(0), params)
         return jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1), 150)))(st)
 
-    env = Env.for_track(track, n_sims=1, n_egos=64, n_opponents=1, driver=scripted_driver)
-    assert env.wall_window == 0
+    env = Env.for_track(track, n_sims=1, n_egos=64, n_opponents=1, driver=scripted_driver, substeps=10)
+    assert env.wall_search == 0
     near = rollout(env)
     search = rollout(dataclasses.replace(env, wall_window=3))
     assert float(jnp.mean(near[1][2])) > 0.2  # the rollout does test wall contact (22 % of steps)

@@ -109,9 +109,14 @@ def test_per_action_temperatures_train_log_and_resume(tmp_path):
     # the steering's target is far above its entropy, the throttle's far below: the temperatures part
     assert float(last["alpha_steer"]) > cfg.init_alpha > float(last["alpha_throttle"])
     # resuming with other options names the config, not the first leaf whose shape differs
-    with pytest.raises(checkpoint.CheckpointError, match="saved with a different config"):
+    with pytest.raises(checkpoint.CheckpointError,
+                       match=r"saved with a different config \(target_entropy: saved \[5.0, -5.0\], given -2.0, "
+                             r"total_steps: saved 320, given 400\)"):
         train(dataclasses.replace(cfg, target_entropy=-2.0, total_steps=cfg.total_steps + 80), track, tmp_path,
               resume=True, progress=False, log=lambda *a: None)
+    # ... and another physics substep count is one of those options
+    with pytest.raises(checkpoint.CheckpointError, match=r"\(substeps: saved 5, given 10\)"):
+        train(dataclasses.replace(cfg, substeps=10), track, tmp_path, resume=True, progress=False, log=lambda *a: None)
 
 
 @pytest.mark.parametrize("argv, msg", [
@@ -165,43 +170,66 @@ def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):
     assert max(diffs) > 0  # the snapshot is chunk 3's actor, not the final one
 
 
-def test_wall_friction_reaches_training_its_evaluations_and_gtsjax_eval(tmp_path, monkeypatch):
+def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_eval(tmp_path, monkeypatch):
     import gtsjax.rl.loop as loop
+    from gtsjax.env import Env
+    from gtsjax.rl.train import trained_substeps
     from gtsjax.rl.train import trained_vehicle as _trained_vehicle
     from gtsjax.track import get_track
 
-    seen = {"train": [], "eval": []}
+    seen = {"train": [], "eval": [], "env": [], "eval_substeps": [], "ref_substeps": []}
     orig = loop.stage_params
     monkeypatch.setattr(loop, "stage_params", lambda *a, **kw: seen["train"].append(kw["vehicle"]) or orig(*a, **kw))
+    orig_env = loop.make_env
+    monkeypatch.setattr(loop, "make_env", lambda *a, **kw: seen["env"].append(orig_env(*a, **kw)) or seen["env"][-1])
 
     def fake_eval(track, apply, pparams, **kw):
         seen["eval"].append(kw["vehicle"])
+        seen["eval_substeps"].append(kw["substeps"])
         return {"lap_time_s": None, "best_lap_wall_contact_s": None, "best_clean_lap_s": None}
 
     monkeypatch.setattr(loop, "time_trial", fake_eval)
-    cfg = dataclasses.replace(TINY, eval_every_chunks=1, wall_friction=0.6)
+    cfg = dataclasses.replace(TINY, eval_every_chunks=1, wall_friction=0.6, substeps=4)
     loop.train(cfg, get_track("procedural:1"), tmp_path, progress=False, max_chunks=1, log=lambda *a: None)
     assert seen["train"] and seen["eval"]
+    # the run's physics: its env and its evaluations step 4 substeps, not the default
+    assert cfg.substeps != Env.substeps and [e.substeps for e in seen["env"]] == [4]
+    assert seen["eval_substeps"] == [4]
     assert all(abs(float(v.wall_friction) - 0.6) < 1e-6 for v in seen["train"] + seen["eval"])
     # `gtsjax eval` reads it back from the policy's metadata; runs without it keep the car's 0.15
     _, _, meta = __import__("gtsjax.rl.policy", fromlist=["load_policy"]).load_policy(tmp_path)
     assert abs(float(_trained_vehicle(meta).wall_friction) - 0.6) < 1e-6
     assert abs(float(_trained_vehicle({}).wall_friction) - 0.15) < 1e-6
-    # gtsjax eval drives the policy with it
+    # ... and the substeps: a config from before the field ran 10; no config: the env's default
+    assert trained_substeps(meta) == 4
+    assert trained_substeps({"config": {"wall_friction": 0.6}}) == 10 and trained_substeps({}) == Env.substeps
+    # gtsjax eval drives the policy with both, and its AI reference drives the same physics
     import gtsjax.evaluation
     import gtsjax.opponents
     from gtsjax.rl.cli import evaluate_dir
 
-    monkeypatch.setattr(gtsjax.evaluation, "time_trial", lambda *a, **kw: seen["eval"].append(kw["vehicle"]) or {})
-    monkeypatch.setattr(gtsjax.opponents, "reference_laps", lambda track: {})
+    monkeypatch.setattr(gtsjax.evaluation, "time_trial", lambda *a, **kw: seen["eval"].append(kw["vehicle"])
+                        or seen["eval_substeps"].append(kw["substeps"]) or {})
+    monkeypatch.setattr(gtsjax.opponents, "reference_laps",
+                        lambda track, substeps=None: seen["ref_substeps"].append(substeps) or {})
     evaluate_dir(tmp_path, track="procedural:1", cars=1)
     assert abs(float(seen["eval"][-1].wall_friction) - 0.6) < 1e-6
+    assert seen["eval_substeps"][-1] == 4 and seen["ref_substeps"] == [4]
     # a run saved before the option existed resumes: the missing option takes its default
     from gtsjax.rl.loop import _jsonable, saved_config
     now = _jsonable(cfg)
-    before = {k: v for k, v in _jsonable(TINY).items() if k != "wall_friction"}
-    assert saved_config(before) == _jsonable(TINY) and saved_config(before) != now
+    before = {k: v for k, v in _jsonable(TINY).items() if k not in ("wall_friction", "substeps")}
+    assert saved_config(before) == _jsonable(dataclasses.replace(TINY, substeps=10)) and saved_config(before) != now
     assert float(dataclasses.replace(TINY).vehicle().wall_friction) == float(np.float32(0.15))
+    # a run saved before `substeps` existed resumes with the 10 it ran, not today's default
+    no_sub = {k: v for k, v in _jsonable(TINY).items() if k != "substeps"}
+    assert saved_config(no_sub) == _jsonable(dataclasses.replace(TINY, substeps=10))
+    from gtsjax.cli import UserError, build_parser
+    from gtsjax.rl.cli import _cfg
+    parse = lambda *a: _cfg(build_parser().parse_args(["train", "--out", "x", *a]))
+    assert parse().substeps == Env.substeps and parse("--substeps", "10").substeps == 10
+    with pytest.raises(UserError, match="--substeps"):
+        parse("--substeps", "0")
     from gtsjax.evaluation import time_trial_params
     with pytest.raises(ValueError, match="not both"):
         time_trial_params(None, None, 10, params=object(), vehicle=cfg.vehicle())
@@ -214,7 +242,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -242,8 +270,9 @@ def test_matmul_dtype_option_reaches_the_learner_and_defaults_to_float32():
         parse("--matmul-dtype", "float16")
     # a run saved before the option existed resumes as float32
     from gtsjax.rl.loop import _jsonable, saved_config
-    before = {k: v for k, v in _jsonable(TINY).items() if k != "matmul_dtype"}
-    assert saved_config(before) == _jsonable(TINY) and _jsonable(TINY)["matmul_dtype"] == "float32"
+    before = {k: v for k, v in _jsonable(TINY).items() if k not in ("matmul_dtype", "substeps")}
+    assert saved_config(before) == _jsonable(dataclasses.replace(TINY, substeps=10))
+    assert _jsonable(TINY)["matmul_dtype"] == "float32"
     assert saved_config(before) != _jsonable(dataclasses.replace(TINY, matmul_dtype="bfloat16"))
 
 
@@ -254,7 +283,7 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
@@ -318,8 +347,8 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     # a cpu run saved while the preset carried 0.3 m (and before matmul_dtype existed) resumes
     # with --wall-margin 0.3, and not without it
     old_run = {k: v for k, v in _jsonable(dataclasses.replace(PRESETS["cpu"], stage1_wall_margin=0.3)).items()
-               if k != "matmul_dtype"}
-    with_flag = _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.3"]))
+               if k not in ("matmul_dtype", "substeps")}
+    with_flag = _cfg(build_parser().parse_args(["train", "--out", "x", "--wall-margin", "0.3", "--substeps", "10"]))
     assert saved_config(old_run) == _jsonable(with_flag)
     assert saved_config(old_run) != _jsonable(_cfg(build_parser().parse_args(["train", "--out", "x"])))
     # a curriculum keeps the paper's reward, and its config says so (older curriculum runs resume)

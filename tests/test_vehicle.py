@@ -6,11 +6,13 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gtsjax.env.world import DT as STEP_DT
+from gtsjax.env.world import Env
 from gtsjax.vehicle import CarState, audi_tt_cup, substep
 from gtsjax.vehicle.figures import PUBLISHED, published_figures
 
 P = audi_tt_cup()
-DT = 0.01
+DT = STEP_DT / Env.substeps  # the env's physics substep
 
 
 @jax.jit
@@ -74,6 +76,36 @@ def test_coasting_decelerates(speed):
     _, (_, _, vx) = _drive(_car(speed), jnp.zeros(200), jnp.zeros(200))
     vx = np.asarray(vx)
     assert np.all(np.diff(vx) <= 1e-5) and vx[-1] < speed
+
+
+def _lateral_spectral_radius(v: float, dt: float) -> float:
+    """Largest |eigenvalue| of one substep's map of (v_y, r), driving straight at v m/s."""
+    def f(x):
+        car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0), vx=jnp.float32(v), vy=x[0], r=x[1],
+                       steer=jnp.float32(0), ax=jnp.float32(0))
+        n = substep(car, jnp.float32(0), jnp.float32(0), P, dt)
+        return jnp.stack([n.vy, n.r])
+
+    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(jax.jacobian(f)(jnp.zeros(2)), np.float64)))))
+
+
+def test_explicit_substep_lateral_and_yaw_modes_decay_at_every_speed():
+    speeds = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0)
+    rho = [_lateral_spectral_radius(v, DT) for v in speeds]
+    assert max(rho) < 0.95, rho  # 0.917 at 70 m/s with 20 ms (the physical mode decays slowly there)
+    # the check can fail: with 3 substeps (33 ms) explicit Euler amplifies the modes at 3-4 m/s
+    assert max(_lateral_spectral_radius(v, 0.1 / 3) for v in (3.0, 4.0)) > 1.0
+
+
+def test_published_figures_converge_in_the_substep():
+    """The env's 20 ms substep against 10 ms: the figure checks move by at most their rounding
+    and the discretisation error (docs/model.md, "Substeps")."""
+    a, b = published_figures(P, dt=0.01), published_figures(P, dt=0.02)
+    assert abs(a["zero_to_100_kmh_s"] - b["zero_to_100_kmh_s"]) <= 0.03
+    assert abs(a["zero_to_200_kmh_s"] - b["zero_to_200_kmh_s"]) <= 0.05
+    assert abs(a["top_speed_kmh"] - b["top_speed_kmh"]) <= 0.5
+    assert abs(a["braking_100_0_m"] - b["braking_100_0_m"]) <= 0.3
+    assert abs(a["peak_lateral_g"] - b["peak_lateral_g"]) <= 0.01
 
 
 def test_model_matches_published_figures():

@@ -6,7 +6,8 @@ Times 20 chunks of 10 steps for process CPU time over wall time (how many cores 
 traces 3 chunks with `jax.profiler` (perfetto JSON) and maps each XLA CPU kernel to the source
 line of the op it was fused from (the compiled HLO's stack frames). Kernel times under the
 profiler are inflated (~30 %); compare shares, not absolute times. Loops, conditionals and calls
-are left out of the sums, since their time is that of the kernels inside.
+are left out of the sums, since their time is that of the kernels inside. The env has its
+default substeps (5 since session 12; the recorded profiles of 2026-12-17 ran 10).
 """
 
 import collections

@@ -9,7 +9,8 @@ On two CPU devices (`request_cpu_devices(2)`), in alternating timing windows
 form `gtsjax bench sim` used before 2026-12-17: each reduction is a cross-device sum, so the
 devices wait for each other every step); `sum_per_group` the bench's form now (per-group sums
 carried through the chunk, one reduction at its end); `scan_in_shard_map` the whole chunk inside
-one shard_map (no cross-device work at all; the upper bound). Results in docs/benchmarks.md.
+one shard_map (no cross-device work at all; the upper bound). Results in docs/benchmarks.md
+(recorded with 10 substeps; the env now has its default, 5).
 """
 
 import sys

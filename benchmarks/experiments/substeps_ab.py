@@ -17,6 +17,6 @@ for sub in (10, 5):
     env = Env.for_track(track, n_sims=1, n_egos=G, n_opponents=M, driver=scripted_driver, substeps=sub)
     if ND > 1: env = ShardedEnv.create(env)
     params = env.default_params(track, scenario="stage2" if M else "stage1")
-    steps[f"substeps{sub}_window{env.wall_window}"] = timed_rollout(env, params, CHUNK)
+    steps[f"substeps{sub}_window{env.wall_search}"] = timed_rollout(env, params, CHUNK)
 rates = interleaved_rates(steps, seconds=6.0, repeats=7)
 print({"groups": G, "devices": ND, **{k: round(r * G * CHUNK) for k, r in rates.items()}})

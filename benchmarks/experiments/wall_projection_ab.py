@@ -5,7 +5,9 @@ code since 2026-12-17) against the windowed search it replaced (`project_frame`,
     python benchmarks/experiments/wall_projection_ab.py 80 1 1 50
 
 Both variants compile in one process (the search swapped in by patching the contact module) and
-are timed in alternating windows (`gtsjax.bench.interleaved_rates`); prints ego steps/s.
+are timed in alternating windows (`gtsjax.bench.interleaved_rates`); prints ego steps/s. The env
+runs 10 substeps, where the near projection is the path taken (`Env.wall_search` 0; with the
+default 5 on a 2 m track the env searches and the two variants would be the same code).
 """
 
 import sys
@@ -25,7 +27,8 @@ from gtsjax.track import get_track  # noqa: E402
 from gtsjax.track.geometry import project_frame  # noqa: E402
 
 track = get_track("expressway")
-env = Env.for_track(track, n_sims=1, n_egos=G, n_opponents=M, driver=scripted_driver)
+env = Env.for_track(track, n_sims=1, n_egos=G, n_opponents=M, driver=scripted_driver, substeps=10)
+assert env.wall_search == 0
 if ND > 1:
     env = ShardedEnv.create(env)
 params = env.default_params(track, scenario="stage2" if M else "stage1")

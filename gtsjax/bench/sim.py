@@ -95,7 +95,7 @@ def bench_config(track, n_sims: int, n_egos: int, n_opp: int, chunk: int = 50, r
             "ego_steps_per_s": round(ego_sps, 1), "car_steps_per_s": round(ego_sps * (1 + n_opp), 1),
             "compile_s": round(compile_s, 2), "ms_per_world_step": round(1e3 * med / chunk, 3),
             "repeats": repeats, "n_devices": getattr(env, "n_devices", 1), "substeps": env.substeps,
-            "wall_window": env.wall_window,
+            "wall_window": env.wall_search,
             "finite": finite, "backend": jax.default_backend()}
 
 

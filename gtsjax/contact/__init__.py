@@ -60,7 +60,7 @@ def wall_contact(track: Track, car: CarState, idx, p: VehicleParams, window: int
     Args:
       car: CarState with batch shape (...); idx: (...,) nearest centre-line index.
       window: centre-line points searched each side of idx; 0: no search (`project_frame_near`,
-        for cars that move at most one point spacing per call; `Env.wall_window`).
+        for cars that move at most one point spacing per call; `Env.wall_search`).
     Returns:
       (car, idx, s, d, hit): corrected car, updated index, arc length and lateral offset of the
       CoG after correction, and a (...,) bool flag.

@@ -10,6 +10,9 @@ Same reset/step API and shapes as `Env`. State and outputs are sharded
 along their first (group) axis, parameters replicated. Randomness: with one device the sharded
 env is the plain env, bit for bit; with n > 1 shard i draws its starts, resets and driver noise
 from `fold_in(key, i)`, so a run is reproducible for a fixed device count but not across counts.
+Shard i then equals a plain env of its groups with those keys: bit for bit where the wall contact
+uses the near projection (`Env.wall_search` 0), to float32 rounding where it searches (XLA may
+fuse the sharded program's arithmetic differently; docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ class ShardedEnv:
     substeps = property(lambda self: self.env.substeps)
     lidar_window = property(lambda self: self.env.lidar_window)
     wall_window = property(lambda self: self.env.wall_window)
+    point_spacing = property(lambda self: self.env.point_spacing)
+    wall_search = property(lambda self: self.env.wall_search)
     driver = property(lambda self: self.env.driver)
     n_groups = property(lambda self: self.env.n_groups)
     n_cars = property(lambda self: self.env.n_cars)

@@ -130,7 +130,7 @@ def wall_window_for(spacing: float, substeps: int) -> int:
     spacing (m): 0 (no search) while a substep at the preset's speed limit `v_max` (120 m/s, far
     above the car's ~70 m/s top speed, which leaves margin for the per-component clip and the
     inside of curves) moves a car at most one spacing, else enough points to cover its travel."""
-    travel = audi_tt_cup().v_max * DT / substeps
+    travel = VehicleParams().v_max * DT / substeps  # the preset's default, a Python float
     return 0 if travel <= spacing else int(np.ceil(travel / spacing)) + 1
 
 
@@ -144,17 +144,28 @@ class Env:
     n_sims: int = 4
     n_egos: int = 20
     n_opponents: int = 1
-    substeps: int = 10
+    # Physics substeps per 0.1 s step (20 ms each): the convergence study in docs/model.md
+    # ("Substeps"); 10 until session 12, so older runs record their own (`TrainConfig.substeps`).
+    substeps: int = 5
     lidar_window: int = 13  # boundary points each side searched by the lidar (2 m spacing -> 24 m)
     # Centre-line points each side searched by the substeps' wall contact; 0: no search
     # (`project_frame_near`), right while a substep moves a car at most one point spacing.
-    # None: `wall_window_for` the built-in 2 m spacing and `substeps` (`for_track`: the track's).
+    # None (default): `wall_window_for(point_spacing, substeps)`, derived again whenever
+    # `dataclasses.replace` changes either; the value used is `wall_search`.
     wall_window: int | None = None
+    point_spacing: float = 2.0  # m, the track's centre-line spacing (`for_track` sets it)
     driver: Callable = ai_driver
 
     def __post_init__(self):
-        if self.wall_window is None:
-            object.__setattr__(self, "wall_window", wall_window_for(2.0, self.substeps))
+        if not (isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
+            raise ValueError(f"Env.substeps: expected an int >= 1, got {self.substeps!r}")
+
+    @property
+    def wall_search(self) -> int:
+        """The wall contact's search window in use: `wall_window` if set, else derived."""
+        if self.wall_window is not None:
+            return self.wall_window
+        return wall_window_for(self.point_spacing, self.substeps)
 
     @property
     def n_groups(self) -> int:
@@ -183,7 +194,7 @@ class Env:
     def for_track(cls, track: Track, **kw) -> "Env":
         """An Env whose lidar window covers 20 m, and whose wall contact keeps up with the car at
         its speed limit, on this track's spacing."""
-        kw.setdefault("wall_window", wall_window_for(float(track.ds), kw.get("substeps", cls.substeps)))
+        kw.setdefault("point_spacing", float(track.ds))
         return cls(lidar_window=lidar.window_for(float(track.ds)), **kw)
 
     # ------------------------------------------------------------------ reset
@@ -267,13 +278,14 @@ class Env:
 
         vel0 = state.car.world_velocity()
         dt = DT / self.substeps
+        window = self.wall_search  # static: a Python int, resolved before tracing the substeps
         active = state.active
 
         def sub(_, carry):
             """One physics substep for all cars (G, C): car model, wall contact, car contact."""
             car, idx, wall_n, car_n = carry
             new = substep(car, steer_cmd, w_cmd, vp, dt)
-            new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp, window=self.wall_window)
+            new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp, window=window)
             hit_w = hit_w & active
             if C > 1:
                 new, hit_c = car_contact(new, active, vp)  # parked cars take no part

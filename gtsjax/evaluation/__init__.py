@@ -62,16 +62,16 @@ def policy_trace(policy, collect, track_name: str = "expressway", cars: int = 8,
 
     The deterministic policy in `policy` (a run directory or a policy file) drives `cars` cars
     alone from rest (starts spread over the lap, as in `gtsjax eval`) for `steps` steps, with the
-    car it was trained with. `collect(track, state, info)` picks what to keep after each step (a
+    car and physics substeps it was trained with. `collect(track, state, info)` picks what to keep after each step (a
     tuple of arrays); returns (track, tuple of numpy arrays with a leading (steps,) axis).
     """
     from gtsjax.rl.policy import load_policy
-    from gtsjax.rl.train import trained_vehicle
+    from gtsjax.rl.train import trained_substeps, trained_vehicle
     from gtsjax.track import get_track
 
     apply, pp, meta = load_policy(policy)
     track = get_track(track_name)
-    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0)
+    env = Env.for_track(track, n_sims=1, n_egos=cars, n_opponents=0, substeps=trained_substeps(meta))
     params = time_trial_params(env, track, steps, vehicle=trained_vehicle(meta))
 
     @jax.jit
@@ -89,7 +89,7 @@ def policy_trace(policy, collect, track_name: str = "expressway", cars: int = 8,
 
 
 def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps: float = 2.2,
-               key=None, driver=None, vehicle=None) -> dict:
+               key=None, driver=None, vehicle=None, substeps: int | None = None) -> dict:
     """Best flying lap of a policy alone on the track.
 
     `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env actions. Cars start at rest on the centre
@@ -99,8 +99,11 @@ def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps:
     best_lap_wall_contact_s (wall contact during the best lap), best_clean_lap_s (best flying lap
     with no wall contact, None if none), lap_times_s (all flying laps). `vehicle`: the car's
     parameters when `params` is None (a run's `TrainConfig.vehicle()`; None: audi_tt_cup).
+    `substeps`: physics substeps per step (a run's `TrainConfig.substeps`; None: the env's).
     """
     kw = {} if driver is None else {"driver": driver}
+    if substeps is not None:
+        kw["substeps"] = substeps
     env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, **kw)
     steps = int(math.ceil(laps * float(track.length) / 40.0 / 0.1))  # enough at 40 m/s average
     params = time_trial_params(env, track, steps, params, vehicle)

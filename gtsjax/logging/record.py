@@ -169,16 +169,19 @@ def _ego_from_identity(ident: dict, policy_dir=None) -> Callable:
 
 # ---------------------------------------------------------------------------- world
 def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
-                dp_ref: str | None = "auto", vehicle=None):
+                dp_ref: str | None = "auto", vehicle=None, substeps: int | None = None):
     """(env, params, opp_ref, dp_ref) of a recording; `vehicle`: every car's parameters (None:
-    audi_tt_cup; a trained policy's run may have changed them, `rl.train.trained_vehicle`)."""
+    audi_tt_cup; a trained policy's run may have changed them, `rl.train.trained_vehicle`);
+    `substeps`: the physics substeps per step (None: the env's; a policy's run may have had
+    others, `rl.train.trained_substeps`)."""
     from gtsjax.env import Env
 
     if scenario not in SCENARIO_OPPONENTS:
         raise _user_error(f"--scenario {scenario}: expected one of {', '.join(SCENARIO_OPPONENTS)}")
     opp_ref = opp_ref or opponent_driver_ref()
+    kw = {} if substeps is None else {"substeps": substeps}
     env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=SCENARIO_OPPONENTS[scenario],
-                        driver=_import(opp_ref))
+                        driver=_import(opp_ref), **kw)
     dp_ref = driver_params_ref(opp_ref) if dp_ref == "auto" else dp_ref
     dp = _import(dp_ref)(track) if dp_ref else None
     # max_steps = steps + 1: the recorded window never contains the env's auto-reset.
@@ -319,7 +322,7 @@ def build_metadata(cfg: RecordConfig, env, params, ego_ident: dict, opp_ref: str
         "driver_params": dp_ref or "gtsjax.opponents.scripted:centre_line_driver_params",
         "env": {"n_sims": env.n_sims, "n_egos": env.n_egos, "n_opponents": env.n_opponents,
                 "substeps": env.substeps, "lidar_window": env.lidar_window,
-                "wall_window": env.wall_window},
+                "wall_window": env.wall_search},
         "config": dataclasses.asdict(cfg),
         "episode_gap_s": io_.EPISODE_GAP_S,
         "keys": "k_reset, k_run = split(PRNGKey(seed)); reset e: fold_in(k_reset, e); step t of "
@@ -385,12 +388,14 @@ def record(cfg: RecordConfig, track=None) -> dict:
 
         track = get_track(cfg.track_file or cfg.track)
     ego, ident = resolve_ego(cfg.driver)
-    vehicle = None
+    vehicle = substeps = None
     if ident.get("kind") == "policy":
-        from gtsjax.rl.train import trained_vehicle
+        from gtsjax.rl.train import trained_substeps, trained_vehicle
 
         vehicle = trained_vehicle(ident)  # the identity carries the policy's run config
-    env, params, opp_ref, dp_ref = build_world(track, cfg.scenario, cfg.steps, vehicle=vehicle)
+        substeps = trained_substeps(ident)
+    env, params, opp_ref, dp_ref = build_world(track, cfg.scenario, cfg.steps, vehicle=vehicle,
+                                               substeps=substeps)
     start_ns = io_.now_ns()
     meta = build_metadata(cfg, env, params, ident, opp_ref, dp_ref, start_ns)
     out = Path(cfg.out)
@@ -445,6 +450,7 @@ def resimulate(log, policy_dir=None) -> list[dict]:
     wall_window = envc.get("wall_window", wall_window_for(float(track.ds), envc["substeps"]))
     env = Env(n_sims=envc["n_sims"], n_egos=envc["n_egos"], n_opponents=envc["n_opponents"],
               substeps=envc["substeps"], lidar_window=envc["lidar_window"], wall_window=wall_window,
+              point_spacing=float(track.ds),
               driver=_import(run["opponent_driver"]))
     params = params_from_meta(meta, env, track)
     ego = _ego_from_identity(run["ego_driver"], policy_dir)

@@ -251,7 +251,8 @@ def _runner(env, n_steps: int):
 def drive_laps(track: Track, driver_params: DriverParams, laps: int = 1, *, driver=None,
                n_cars: int = 1, gap: float = 60.0, paces=None, lat_offsets=None,
                vehicle: VehicleParams | None = None, lead_in: float = 150.0,
-               max_time: float | None = None, trace: bool = False) -> dict:
+               max_time: float | None = None, trace: bool = False,
+               substeps: int | None = None) -> dict:
     """Drive `n_cars` cars of one group with `driver` (default `ai_driver`) for `laps` flying laps.
 
     Car 0 starts `lead_in` m before the line on its line at its profile speed (a flying start);
@@ -259,12 +260,14 @@ def drive_laps(track: Track, driver_params: DriverParams, laps: int = 1, *, driv
     Returns per car: lap times (flying laps, the first crossing starts the clock), wall and car
     contact time over the whole run, max |lateral error| from the line, the largest sideslip
     angle and spin (sideslip above SPIN_SIDESLIP, or below 3 m/s after the start).
+    `substeps`: physics substeps per step (None: the env's default).
     """
     from gtsjax.env.world import DT, Env
 
     driver = ai_driver if driver is None else driver
     vehicle = audi_tt_cup() if vehicle is None else vehicle
-    env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=n_cars - 1, driver=driver)
+    kw = {} if substeps is None else {"substeps": substeps}
+    env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=n_cars - 1, driver=driver, **kw)
     length = float(track.length)
     vmean = max(float(np.mean(np.asarray(driver_params.speed))), 5.0)
     if max_time is None:

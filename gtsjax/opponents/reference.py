@@ -20,10 +20,10 @@ def track_hash(track) -> str:
 
 
 @functools.lru_cache(maxsize=16)
-def _reference(track_holder) -> dict:
+def _reference(track_holder, substeps: int) -> dict:
     track = track_holder.track
     _, _, prof = qss_profile(track)
-    run = drive_laps(track, ai_driver_params(track), laps=2)
+    run = drive_laps(track, ai_driver_params(track), laps=2, substeps=substeps)
     laps = run["cars"][0]["lap_times_s"]
     return {"qss_lap_time_s": round(float(prof.lap_time), 2),
             "ai_lap_time_s": round(float(np.mean(laps)), 2) if laps else None,
@@ -43,8 +43,11 @@ class _Holder:
         return isinstance(other, _Holder) and other.key == self.key
 
 
-def reference_laps(track) -> dict:
+def reference_laps(track, substeps: int | None = None) -> dict:
     """{'qss_lap_time_s', 'ai_lap_time_s' (mean of 2 flying laps at the default pace),
-    'ai_wall_contact_s'} for `track` (cached per track content)."""
+    'ai_wall_contact_s'} for `track` (cached per track content), the AI driving with `substeps`
+    physics substeps per step (None: the env's default; a policy's evaluation passes its run's)."""
+    from gtsjax.env.world import Env
+
     k = track_hash(track)
-    return dict(_reference(_Holder(track, k)))
+    return dict(_reference(_Holder(track, k), Env.substeps if substeps is None else int(substeps)))

@@ -46,6 +46,9 @@ def register(sub):
                    help="products of the learner's wide layers in its updates (default: the preset's, "
                         "float32); bfloat16: mixed precision, float32 accumulation and parameters, "
                         "faster on CPUs with AMX/AVX512-BF16; --resume needs the same value")
+    t.add_argument("--substeps", type=int, default=None, metavar="N",
+                   help="physics substeps per 0.1 s step (default: the env's, 5); runs saved before "
+                        "the option existed ran 10, so --resume of one needs --substeps 10")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -137,6 +140,10 @@ def _cfg(args):
         if not (math.isfinite(args.wall_friction) and args.wall_friction >= 0):
             raise UserError(f"--wall-friction must be a finite number >= 0, got {args.wall_friction}")
         over["wall_friction"] = args.wall_friction
+    if args.substeps is not None:
+        if args.substeps < 1:
+            raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
+        over["substeps"] = args.substeps
     return dataclasses.replace(cfg, **over)
 
 
@@ -201,19 +208,22 @@ def cmd_train(args):
 def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
     from gtsjax.evaluation import time_trial
     from gtsjax.rl.policy import load_policy
-    from gtsjax.rl.train import trained_vehicle
+    from gtsjax.rl.train import trained_substeps, trained_vehicle
     from gtsjax.track import get_track
 
     apply, pparams, meta = load_policy(run_dir)
     track = get_track(track or meta.get("track", "expressway"))
-    res = time_trial(track, apply, pparams, n_cars=cars, laps=2.2, vehicle=trained_vehicle(meta))
+    substeps = trained_substeps(meta)
+    res = time_trial(track, apply, pparams, n_cars=cars, laps=2.2, vehicle=trained_vehicle(meta),
+                     substeps=substeps)
     res["track"] = track.name
+    res["substeps"] = substeps  # the physics the policy was trained and is timed with
     res["transitions"] = meta.get("transitions")
     res["trained_s"] = round(float(meta.get("elapsed_s", 0.0)), 1)
     from gtsjax.opponents import reference_laps
 
     try:
-        ref = reference_laps(track)
+        ref = reference_laps(track, substeps)
     except Exception as e:  # noqa: BLE001 - the policy's result must not be lost to a reference failure
         res["reference_error"] = f"{type(e).__name__}: {e}"
         return res
@@ -230,12 +240,12 @@ def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> d
     from gtsjax.env import Env
     from gtsjax.evaluation import overtaking
     from gtsjax.rl.policy import load_policy
-    from gtsjax.rl.train import trained_vehicle
+    from gtsjax.rl.train import trained_substeps, trained_vehicle
     from gtsjax.track import get_track
 
     apply, pparams, meta = load_policy(run_dir)
     track = get_track(track or meta.get("track", "expressway"))
-    env = Env.for_track(track, n_sims=1, n_egos=runs, n_opponents=5)
+    env = Env.for_track(track, n_sims=1, n_egos=runs, n_opponents=5, substeps=trained_substeps(meta))
     params = env.default_params(track, scenario=scenario, max_steps=100000, vehicle=trained_vehicle(meta))
     params = params.replace(scenario=params.scenario.replace(ego_speed=jnp.full(2, 20.0, jnp.float32)))
     res = overtaking(apply, pparams, params, env, steps=3000)

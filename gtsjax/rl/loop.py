@@ -30,7 +30,7 @@ from gtsjax.curriculum import Stage, stage_params
 from gtsjax.evaluation import time_trial
 from gtsjax.rl import checkpoint
 from gtsjax.rl.policy import make_policy_apply, save_policy
-from gtsjax.rl.train import TrainConfig, Trainer, TrainState, make_env
+from gtsjax.rl.train import LEGACY_SUBSTEPS, TrainConfig, Trainer, TrainState, make_env
 
 CKPT = "checkpoint.safetensors"
 BEST_CLEAN = "policy_best_clean.safetensors"
@@ -53,8 +53,9 @@ def _with_defaults(saved, defaults: dict):
 
 def saved_config(config):
     """A checkpoint's saved TrainConfig (JSON form) with the options added since it was written
-    at their defaults, which keep the behaviour the run had (e.g. `wall_friction`: None)."""
-    return _with_defaults(config, _jsonable(TrainConfig()))
+    at the values that keep the behaviour the run had (e.g. `wall_friction`: None; `substeps`:
+    10, the count before the field, not today's default)."""
+    return _with_defaults(config, dict(_jsonable(TrainConfig()), substeps=LEGACY_SUBSTEPS))
 
 
 def saved_stages(stages):
@@ -124,8 +125,14 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         prev = dict(prev, config=saved_config(prev.get("config")), stages=saved_stages(prev.get("stages")))
         for field in ("config", "track_hash", "stages"):
             if prev.get(field) != meta[field]:
+                diff = ""
+                if field == "config" and isinstance(prev.get(field), dict):
+                    keys = sorted(k for k in set(prev[field]) | set(meta[field])
+                                  if prev[field].get(k) != meta[field].get(k))
+                    diff = " (" + ", ".join(f"{k}: saved {prev[field].get(k)!r}, given "
+                                            f"{meta[field].get(k)!r}" for k in keys) + ")"
                 raise checkpoint.CheckpointError(
-                    f"{ckpt_path}: saved with a different {field.replace('_', ' ')}; use a new "
+                    f"{ckpt_path}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
@@ -194,7 +201,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                    "updates_per_s": round((int(ts.learner.step) - upd0) / dt, 1), **m}
             if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
                 last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2,
-                                       vehicle=cfg.vehicle())
+                                       vehicle=cfg.vehicle(), substeps=cfg.substeps)
                 row["eval_lap_s"] = last_eval["lap_time_s"]
                 row["eval_wall_s"] = last_eval["best_lap_wall_contact_s"]
                 row["eval_clean_lap_s"] = last_eval["best_clean_lap_s"]

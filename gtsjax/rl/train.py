@@ -41,6 +41,20 @@ def trained_vehicle(meta: dict) -> VehicleParams:
     return run_vehicle((meta.get("config") or {}).get("wall_friction"))
 
 
+# Every run before `TrainConfig.substeps` existed (session 12) stepped the physics 10 times.
+LEGACY_SUBSTEPS = 10
+
+
+def trained_substeps(meta: dict) -> int:
+    """Physics substeps per step of the run that wrote a policy's or checkpoint's metadata `meta`:
+    its config's `substeps`; a config without the field is from before it and ran 10; metadata
+    without a config (not written by `train`) gets the env's default."""
+    cfg = meta.get("config")
+    if not isinstance(cfg, dict):
+        return Env.substeps
+    return int(cfg.get("substeps", LEGACY_SUBSTEPS))
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run. Presets: `PRESETS["paper"]` (Table III) and `PRESETS["cpu"]`."""
@@ -110,6 +124,10 @@ class TrainConfig:
     """Scrape friction of the wall contact (`VehicleParams.wall_friction`, every car's, opponents
     included) in training and its evaluations; None: the car's own (0.15, assumed;
     docs/model.md). An experiment's knob."""
+    substeps: int = Env.substeps
+    """Physics substeps per 0.1 s step (`Env.substeps`), recorded so that a resume, an evaluation
+    and a recording of this run's policy step the physics as it was trained (runs saved before
+    this field ran 10: `trained_substeps`)."""
     seed: int = 0
 
     @property
@@ -181,7 +199,8 @@ class TrainState:
 
 def make_env(cfg: TrainConfig, track, driver=None) -> Env:
     kw = {} if driver is None else {"driver": driver}
-    return Env.for_track(track, n_sims=cfg.n_sims, n_egos=cfg.n_egos, n_opponents=cfg.n_opponents, **kw)
+    return Env.for_track(track, n_sims=cfg.n_sims, n_egos=cfg.n_egos, n_opponents=cfg.n_opponents,
+                         substeps=cfg.substeps, **kw)
 
 
 class Trainer:

@@ -241,13 +241,14 @@ def project_frame_near(track: Track, pos: jax.Array, idx: jax.Array):
     since `idx` was its nearest point: the foot point is refined on the two segments around idx,
     and the returned index is the foot's nearer end of its segment, which keeps that
     precondition from call to call. (A 10 ms physics substep moves a car 1 m at 100 m/s; the
-    built-in tracks' spacing is 2 m.)
+    built-in tracks' spacing is 2 m. The default 20 ms substep could move one 2.4 m at the speed
+    limit, so there `Env.for_track` searches instead.)
 
     Between half a spacing and one spacing of travel per call, a foot beyond idx +- 1 is clamped to
     that end point for the call: s is short by the overshoot o and d is off by about
     curvature x o x spacing / 2 (8 mm for o = 0.4 m at R = 50 m on 2 m), and the index moves on by
     one point, so the next call is exact again. Beyond one spacing per call the index falls
-    behind: use `project_frame` with a window (`Env.wall_window`, `gtsjax.env.world.wall_window_for`).
+    behind: use `project_frame` with a window (`Env.wall_search`, `gtsjax.env.world.wall_window_for`).
     In the substeps it gives the same bits as the windowed search (`tests/test_track.py`) and
     takes 9-11 % off the 4096-ego step (docs/benchmarks.md).
     """

@@ -4,7 +4,7 @@ Body frame: x forward, y left, yaw rate r positive counter-clockwise. World pose
 All functions are elementwise over any leading batch shape `(...)`, so one call steps every car
 of the world; no vmap is needed.
 
-Per substep (explicit Euler, dt = 0.01 s by default):
+Per substep (explicit Euler, dt = 0.02 s by default: `Env.substeps` = 5 per 0.1 s step):
   1. steering actuator: first-order lag with a rate limit;
   2. axle loads: static + longitudinal transfer (from last substep's achieved a_x) + downforce;
      axle grip with load-sensitive friction, reduced by lateral load transfer;

@@ -6,6 +6,8 @@ result next to the published values.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,60 +15,70 @@ import numpy as np
 from gtsjax.vehicle.dynamics import CarState, forces, substep
 from gtsjax.vehicle.params import G, VehicleParams, audi_tt_cup
 
-DT = 0.01
+
+def _samples(seconds: float, dt: float) -> int:
+    return int(round(seconds / dt))
 
 
-def _run(car, steer, w, p, n):
+def _run(car, steer, w, p, n, dt):
     def body(c, _):
-        c = substep(c, steer, w, p, DT)
+        c = substep(c, steer, w, p, dt)
         return c, (c.vx, c.vy, c.r, c.pos)
 
     return jax.lax.scan(body, car, None, length=n)
 
 
-@jax.jit
-def _accel_trace(p):
+@functools.partial(jax.jit, static_argnames="dt")
+def _accel_trace(p, dt):
     car = CarState.at_rest(jnp.zeros(2), jnp.zeros(()))
-    _, (vx, *_rest) = _run(car, 0.0, 1.0, p, 9000)  # 90 s full throttle
+    _, (vx, *_rest) = _run(car, 0.0, 1.0, p, _samples(90.0, dt), dt)  # 90 s full throttle
     return vx
 
 
-@jax.jit
-def _brake_trace(p):
+@functools.partial(jax.jit, static_argnames="dt")
+def _brake_trace(p, dt):
     car = CarState.at_rest(jnp.zeros(2), jnp.zeros(()), speed=jnp.asarray(100 / 3.6))
-    _, (vx, _vy, _r, pos) = _run(car, 0.0, -1.0, p, 1000)
+    _, (vx, _vy, _r, pos) = _run(car, 0.0, -1.0, p, _samples(10.0, dt), dt)
     return vx, pos
 
 
-@jax.jit
-def _skidpad(p, speed):
-    """Constant-speed cornering with a slowly rising steer; returns the peak lateral acceleration
-    (total body-frame lateral force / mass, averaged over 0.5 s so transients do not count)."""
+@functools.partial(jax.jit, static_argnames="dt")
+def _skidpad(p, speed, dt):
+    """Constant-speed cornering with the steer rising to 0.15 rad over 30 s; returns the peak
+    lateral acceleration (total body-frame lateral force / mass, averaged over 0.5 s so
+    transients do not count)."""
     car = CarState.at_rest(jnp.zeros(2), jnp.zeros(()), speed=speed)
+    n = _samples(30.0, dt)
 
     def body(c, i):
-        steer = 0.15 * i / 3000.0
-        c = substep(c, steer, 0.0, p, DT)
+        steer = 0.15 * i / n
+        c = substep(c, steer, 0.0, p, dt)
         c = c.replace(vx=speed)  # an ideal speed controller: only the lateral limit is measured
         dvx, dvy, dr, _ = forces(c, c.steer, 0.0, 0.0, p)
         return c, dvy + c.vx * c.r
 
-    _, ay = jax.lax.scan(body, car, jnp.arange(3000.0))
-    smooth = jnp.convolve(jnp.abs(ay), jnp.ones(50) / 50.0, mode="valid")
+    _, ay = jax.lax.scan(body, car, jnp.arange(float(n)))
+    w = _samples(0.5, dt)
+    smooth = jnp.convolve(jnp.abs(ay), jnp.ones(w) / w, mode="valid")
     return jnp.max(smooth)
 
 
-def published_figures(p: VehicleParams | None = None) -> dict:
-    """Model figures for comparison with the published ones (see `PUBLISHED`)."""
+def published_figures(p: VehicleParams | None = None, dt: float | None = None) -> dict:
+    """Model figures for comparison with the published ones (see `PUBLISHED`), integrated with
+    the physics substep `dt` (s; None: the env's, 0.1 s / `Env.substeps`)."""
+    if dt is None:
+        from gtsjax.env.world import DT, Env
+
+        dt = DT / Env.substeps
     p = audi_tt_cup() if p is None else p
-    vx = np.asarray(_accel_trace(p))
-    t = np.arange(1, len(vx) + 1) * DT
+    vx = np.asarray(_accel_trace(p, dt))
+    t = np.arange(1, len(vx) + 1) * dt
     t100 = float(t[np.argmax(vx >= 100 / 3.6)]) if (vx >= 100 / 3.6).any() else float("nan")
     t200 = float(t[np.argmax(vx >= 200 / 3.6)]) if (vx >= 200 / 3.6).any() else float("nan")
-    bvx, bpos = (np.asarray(a) for a in _brake_trace(p))
+    bvx, bpos = (np.asarray(a) for a in _brake_trace(p, dt))
     stop = int(np.argmax(bvx <= 1e-3))
     brake_dist = float(bpos[stop, 0])
-    ay = max(float(_skidpad(p, jnp.asarray(v))) for v in (20.0, 30.0, 45.0))
+    ay = max(float(_skidpad(p, jnp.asarray(v), dt)) for v in (20.0, 30.0, 45.0))
     return {
         "zero_to_100_kmh_s": round(t100, 2),
         "zero_to_200_kmh_s": round(t200, 2),

@@ -1,0 +1,87 @@
+"""Convergence of the physics in the substep count: how far 20, 10, 8, 5 and 4 substeps per
+0.1 s step are from 40 (2.5 ms, the reference), and whether the explicit substep is stable.
+
+    python benchmarks/experiments/substeps_convergence.py [N ...]   # default 40 20 10 8 5 4
+
+For each N: the built-in AI's flying laps of `expressway` (`drive_laps`, 3 laps) and, on its
+first flying lap, its path and speed against the reference's at the same arc length (largest
+|difference| of the lateral offset d(s) and of the speed); the car's published-figure checks at
+dt = 0.1 s / N; the spectral radius of one substep's Jacobian in (v_y, r) on a straight at 2-70
+m/s (< 1: the lateral/yaw modes decay; a negative eigenvalue, flagged, alternates sign from one
+substep to the next). Prints one JSON object.
+"""
+
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gtsjax.env.world import DT
+from gtsjax.opponents import default_driver_params
+from gtsjax.opponents.ai import drive_laps
+from gtsjax.track import get_track
+from gtsjax.vehicle.dynamics import CarState, substep
+from gtsjax.vehicle.figures import published_figures
+from gtsjax.vehicle.params import audi_tt_cup
+
+SPEEDS = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0)
+
+
+def lateral_modes(dt: float) -> dict:
+    """Eigenvalues of d(v_y, r)_next / d(v_y, r) for a car driving straight at each speed."""
+    p = audi_tt_cup()
+
+    def step(x, v):
+        car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0), vx=v, vy=x[0], r=x[1],
+                       steer=jnp.float32(0), ax=jnp.float32(0))
+        n = substep(car, jnp.float32(0), jnp.float32(0), p, dt)
+        return jnp.stack([n.vy, n.r])
+
+    rows = []
+    for v in SPEEDS:
+        ev = np.linalg.eigvals(np.asarray(jax.jacobian(step)(jnp.zeros(2), jnp.float32(v)), np.float64))
+        rows.append({"v_mps": v, "spectral_radius": round(float(np.max(np.abs(ev))), 3),
+                     "alternating": bool(np.any((np.abs(ev.imag) < 1e-9) & (ev.real < -1e-3)))})
+    return {"max_spectral_radius": max(r["spectral_radius"] for r in rows), "per_speed": rows}
+
+
+def first_lap_profile(out: dict, length: float, grid: np.ndarray):
+    tr = out["trace"]
+    laps = tr["laps"][:, 0]
+    on = np.flatnonzero(laps == 1)  # steps of the first flying lap
+    s = tr["s"][on, 0] if tr["s"].ndim == 2 else tr["s"][on]
+    order = np.argsort(s)
+    d = (tr["d"][on, 0] if tr["d"].ndim == 2 else tr["d"][on])[order]
+    v = (tr["speed"][on, 0] if tr["speed"].ndim == 2 else tr["speed"][on])[order]
+    s = s[order]
+    return np.interp(grid, s, d), np.interp(grid, s, v)
+
+
+def main(subs):
+    track = get_track("expressway")
+    length = float(track.length)
+    grid = np.linspace(20.0, length - 20.0, 2000)
+    out, ref = {}, None
+    for sub in subs:
+        r = drive_laps(track, default_driver_params(track), laps=3, trace=True, substeps=sub)
+        d, v = first_lap_profile(r, length, grid)
+        row = {"ai": r["cars"][0], "figures": published_figures(dt=DT / sub),
+               "lateral_modes": lateral_modes(DT / sub)}
+        if ref is None:
+            ref = (d, v, r["cars"][0]["lap_times_s"])
+        else:
+            row["vs_reference"] = {
+                "substeps": subs[0],
+                "max_abs_d_m": round(float(np.max(np.abs(d - ref[0]))), 3),
+                "max_abs_speed_kmh": round(float(np.max(np.abs(v - ref[1])) * 3.6), 2),
+                "lap_time_diff_s": [round(a - b, 3) for a, b in zip(r["cars"][0]["lap_times_s"], ref[2])]}
+        out[f"substeps_{sub}"] = row
+        print(f"substeps {sub}: laps {row['ai']['lap_times_s']} {row.get('vs_reference', '')} "
+              f"rho {row['lateral_modes']['max_spectral_radius']}", file=sys.stderr, flush=True)
+    print(json.dumps(out, default=float))
+
+
+if __name__ == "__main__":
+    main([int(a) for a in sys.argv[1:]] or [40, 20, 10, 8, 5, 4])
