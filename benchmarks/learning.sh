@@ -11,7 +11,8 @@
 # constant); GREEDY=<N> lets N of the 16 cars act with the deterministic policy (preset 4);
 # WALL_MARGIN=<m> charges the wall penalty also within m metres of a wall (preset 0.2; 0: the paper's);
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
-# WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); OUT=<dir> the output folder
+# WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
+# substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder
 # (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once).
 set -euo pipefail
@@ -24,7 +25,7 @@ mkdir -p "$OUT"
 for s in $SEEDS; do
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
-    ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} \
+    ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} \
     --minutes "$MIN" --no-progress > "$OUT/seed$s.log" 2>&1 &
   if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -141,3 +142,13 @@ def test_lap_command_rejects_a_bad_track_file(tmp_path):
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0]
+
+
+def test_lap_command_drives_the_substeps_asked_for(capsys):
+    from gtsjax.cli import main
+
+    assert main(["lap", "--track", "procedural:3", "--laps", "1", "--substeps", "10", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["substeps"] == 10 and out["laps_completed"] == 1 and out["wall_contact_s"] == 0.0
+    assert main(["lap", "--track", "procedural:3", "--substeps", "0", "--json"]) == 2
+    assert "--substeps" in capsys.readouterr().err

@@ -99,14 +99,14 @@ def against_local(substeps):
 
 
 outs, bad, same, _ = against_local(10)  # the near wall projection (wall_window 0)
-_, _, same_default, close_default = against_local(env.substeps)
+_, _, _, close_default = against_local(env.substeps)
 # ... and the two shards' starts differ from each other and from the one-device world's.
 _, one_dev, _ = run(Env.for_track(tr, n_sims=1, n_egos=6, n_opponents=1, driver=scripted_driver, substeps=10), jax.random.key, act)
 shards = sorted(d.id for d in outs[0].sharding.device_set)
 row = bench_config(tr, 1, 4, 1, chunk=3, repeats=1, min_seconds=0.0, devices=2)
 from gtsjax.bench.sim import bench_sim
 odd = [r["n_devices"] for r in bench_sim(tr, configs=((1, 3, 0),), chunk=2, repeats=1, devices=(1, 2))]
-print(json.dumps({"same": same, "same_default": same_default, "close_default": close_default, "bad": int(bad), "shards": shards, "row": row, "odd": odd,
+print(json.dumps({"same": same, "close_default": close_default, "bad": int(bad), "shards": shards, "row": row, "odd": odd,
                   "halves_differ": not np.array_equal(np.asarray(outs[0][:3]), np.asarray(outs[0][3:])),
                   "differs_from_one_device": not np.array_equal(np.asarray(outs[0]), np.asarray(one_dev[0]))}))
 """

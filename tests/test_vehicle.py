@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from gtsjax.env.world import DT as STEP_DT
 from gtsjax.env.world import Env
 from gtsjax.vehicle import CarState, audi_tt_cup, substep
-from gtsjax.vehicle.figures import PUBLISHED, published_figures
+from gtsjax.vehicle.figures import PUBLISHED, lateral_modes, published_figures
 
 P = audi_tt_cup()
 DT = STEP_DT / Env.substeps  # the env's physics substep
@@ -78,23 +78,15 @@ def test_coasting_decelerates(speed):
     assert np.all(np.diff(vx) <= 1e-5) and vx[-1] < speed
 
 
-def _lateral_spectral_radius(v: float, dt: float) -> float:
-    """Largest |eigenvalue| of one substep's map of (v_y, r), driving straight at v m/s."""
-    def f(x):
-        car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0), vx=jnp.float32(v), vy=x[0], r=x[1],
-                       steer=jnp.float32(0), ax=jnp.float32(0))
-        n = substep(car, jnp.float32(0), jnp.float32(0), P, dt)
-        return jnp.stack([n.vy, n.r])
-
-    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(jax.jacobian(f)(jnp.zeros(2)), np.float64)))))
-
-
 def test_explicit_substep_lateral_and_yaw_modes_decay_at_every_speed():
-    speeds = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0)
-    rho = [_lateral_spectral_radius(v, DT) for v in speeds]
-    assert max(rho) < 0.95, rho  # 0.917 at 70 m/s with 20 ms (the physical mode decays slowly there)
+    rho = {r["v_mps"]: r["spectral_radius"] for r in lateral_modes(DT, P)}
+    assert max(rho.values()) < 1.0, rho
+    # at top speed the physical mode decays slowly, and the substep follows it: per 0.1 s step,
+    # within 2 % of a 2.5 ms substep's decay (0.917^5 against 0.989^40 at 20 ms)
+    fine = {r["v_mps"]: r["spectral_radius"] for r in lateral_modes(0.0025, P, speeds=(70.0,))}
+    assert abs(rho[70.0] ** (0.1 / DT) - fine[70.0] ** 40) < 0.02 * fine[70.0] ** 40
     # the check can fail: with 3 substeps (33 ms) explicit Euler amplifies the modes at 3-4 m/s
-    assert max(_lateral_spectral_radius(v, 0.1 / 3) for v in (3.0, 4.0)) > 1.0
+    assert max(r["spectral_radius"] for r in lateral_modes(0.1 / 3, P, speeds=(3.0, 4.0))) > 1.0
 
 
 def test_published_figures_converge_in_the_substep():

@@ -1,6 +1,6 @@
 """Paired timing of 10 against 5 physics substeps per step (both compiled in one process,
 alternating windows): python benchmarks/experiments/substeps_ab.py GROUPS OPPONENTS DEVICES CHUNK.
-With 5 substeps `Env.for_track` keeps the wall projection's search (`wall_window` 3), since a
+With 5 substeps the env keeps the wall projection's search (`Env.wall_search` 3), since a
 substep can then carry a car more than one point spacing at v_max."""
 import sys
 from gtsjax.devices import request_cpu_devices

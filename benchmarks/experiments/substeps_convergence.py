@@ -14,36 +14,17 @@ substep to the next). Prints one JSON object.
 import json
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gtsjax.env.world import DT
 from gtsjax.opponents import default_driver_params
 from gtsjax.opponents.ai import drive_laps
 from gtsjax.track import get_track
-from gtsjax.vehicle.dynamics import CarState, substep
-from gtsjax.vehicle.figures import published_figures
-from gtsjax.vehicle.params import audi_tt_cup
-
-SPEEDS = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0)
+from gtsjax.vehicle.figures import lateral_modes, published_figures
 
 
-def lateral_modes(dt: float) -> dict:
-    """Eigenvalues of d(v_y, r)_next / d(v_y, r) for a car driving straight at each speed."""
-    p = audi_tt_cup()
-
-    def step(x, v):
-        car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0), vx=v, vy=x[0], r=x[1],
-                       steer=jnp.float32(0), ax=jnp.float32(0))
-        n = substep(car, jnp.float32(0), jnp.float32(0), p, dt)
-        return jnp.stack([n.vy, n.r])
-
-    rows = []
-    for v in SPEEDS:
-        ev = np.linalg.eigvals(np.asarray(jax.jacobian(step)(jnp.zeros(2), jnp.float32(v)), np.float64))
-        rows.append({"v_mps": v, "spectral_radius": round(float(np.max(np.abs(ev))), 3),
-                     "alternating": bool(np.any((np.abs(ev.imag) < 1e-9) & (ev.real < -1e-3)))})
+def lateral_modes_summary(dt: float) -> dict:
+    rows = [dict(r, spectral_radius=round(r["spectral_radius"], 3)) for r in lateral_modes(dt)]
     return {"max_spectral_radius": max(r["spectral_radius"] for r in rows), "per_speed": rows}
 
 
@@ -68,7 +49,7 @@ def main(subs):
         r = drive_laps(track, default_driver_params(track), laps=3, trace=True, substeps=sub)
         d, v = first_lap_profile(r, length, grid)
         row = {"ai": r["cars"][0], "figures": published_figures(dt=DT / sub),
-               "lateral_modes": lateral_modes(DT / sub)}
+               "lateral_modes": lateral_modes_summary(DT / sub)}
         if ref is None:
             ref = (d, v, r["cars"][0]["lap_times_s"])
         else:

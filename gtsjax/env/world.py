@@ -193,7 +193,9 @@ class Env:
     @classmethod
     def for_track(cls, track: Track, **kw) -> "Env":
         """An Env whose lidar window covers 20 m, and whose wall contact keeps up with the car at
-        its speed limit, on this track's spacing."""
+        its speed limit, on this track's spacing. `substeps=None` means the default."""
+        if kw.get("substeps", 0) is None:
+            del kw["substeps"]
         kw.setdefault("point_spacing", float(track.ds))
         return cls(lidar_window=lidar.window_for(float(track.ds)), **kw)
 

@@ -102,9 +102,7 @@ def time_trial(track, policy_apply, pparams, params=None, n_cars: int = 4, laps:
     `substeps`: physics substeps per step (a run's `TrainConfig.substeps`; None: the env's).
     """
     kw = {} if driver is None else {"driver": driver}
-    if substeps is not None:
-        kw["substeps"] = substeps
-    env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, **kw)
+    env = Env.for_track(track, n_sims=1, n_egos=n_cars, n_opponents=0, substeps=substeps, **kw)
     steps = int(math.ceil(laps * float(track.length) / 40.0 / 0.1))  # enough at 40 m/s average
     params = time_trial_params(env, track, steps, params, vehicle)
     key = jax.random.key(12345) if key is None else key

@@ -179,9 +179,8 @@ def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
     if scenario not in SCENARIO_OPPONENTS:
         raise _user_error(f"--scenario {scenario}: expected one of {', '.join(SCENARIO_OPPONENTS)}")
     opp_ref = opp_ref or opponent_driver_ref()
-    kw = {} if substeps is None else {"substeps": substeps}
     env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=SCENARIO_OPPONENTS[scenario],
-                        driver=_import(opp_ref), **kw)
+                        driver=_import(opp_ref), substeps=substeps)
     dp_ref = driver_params_ref(opp_ref) if dp_ref == "auto" else dp_ref
     dp = _import(dp_ref)(track) if dp_ref else None
     # max_steps = steps + 1: the recorded window never contains the env's auto-reset.

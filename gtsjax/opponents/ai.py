@@ -266,8 +266,7 @@ def drive_laps(track: Track, driver_params: DriverParams, laps: int = 1, *, driv
 
     driver = ai_driver if driver is None else driver
     vehicle = audi_tt_cup() if vehicle is None else vehicle
-    kw = {} if substeps is None else {"substeps": substeps}
-    env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=n_cars - 1, driver=driver, **kw)
+    env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=n_cars - 1, driver=driver, substeps=substeps)
     length = float(track.length)
     vmean = max(float(np.mean(np.asarray(driver_params.speed))), 5.0)
     if max_time is None:
@@ -316,7 +315,8 @@ def drive_laps(track: Track, driver_params: DriverParams, laps: int = 1, *, driv
             "spin": bool((dpsi[:end, c].max() > SPIN_SIDESLIP)
                          or (speed[settle:end, c].min(initial=99.0) < 3.0)),
         })
-    out = {"track": track.name, "length_m": round(length, 1), "steps": n_steps, "cars": cars}
+    out = {"track": track.name, "length_m": round(length, 1), "steps": n_steps, "substeps": env.substeps,
+           "cars": cars}
     if trace:
         out["trace"] = {"s": np.asarray(s_tr), "lat_err": np.asarray(e_tr), "speed": speed,
                         "wall": np.asarray(w_tr), "laps": lap_n, "d": np.asarray(d_tr),

@@ -26,6 +26,8 @@ def cmd_lap(args) -> None:
         raise UserError(f"--laps must be >= 1, got {args.laps}")
     if args.pace is not None and not (0.1 <= args.pace <= 1.5):
         raise UserError(f"--pace must be in [0.1, 1.5], got {args.pace}")
+    if args.substeps is not None and args.substeps < 1:
+        raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
     track = _load_track(args)  # TrackError -> one line, exit 2 (gtsjax.cli.main)
 
     from gtsjax.opponents.ai import DEFAULT_PACE, ai_driver, ai_driver_params, drive_laps, qss_profile
@@ -34,14 +36,15 @@ def cmd_lap(args) -> None:
     _, _, prof = qss_profile(track)
     if args.driver == "ai":
         pace = DEFAULT_PACE if args.pace is None else args.pace
-        res = drive_laps(track, ai_driver_params(track, pace=pace), laps=args.laps, driver=ai_driver)
+        res = drive_laps(track, ai_driver_params(track, pace=pace), laps=args.laps, driver=ai_driver,
+                         substeps=args.substeps)
     else:
         pace = 1.0 if args.pace is None else args.pace
         res = drive_laps(track, centre_line_driver_params(track), laps=args.laps,
-                         driver=scripted_driver, paces=[pace])
+                         driver=scripted_driver, paces=[pace], substeps=args.substeps)
     car = res["cars"][0]
     out = {"track": res["track"], "length_m": res["length_m"], "driver": args.driver,
-           "pace": pace, "laps_completed": car["laps_completed"], "lap_times_s": car["lap_times_s"],
+           "pace": pace, "substeps": res["substeps"], "laps_completed": car["laps_completed"], "lap_times_s": car["lap_times_s"],
            "qss_lap_time_s": round(prof.lap_time, 3), "wall_contact_s": car["wall_contact_s"],
            "car_contact_s": car["car_contact_s"], "max_lateral_error_m": car["max_lateral_error_m"],
            "max_sideslip_rad": car["max_sideslip_rad"], "spin": car["spin"]}
@@ -110,6 +113,8 @@ def register(subparsers) -> None:
     p.add_argument("--pace", type=float, default=None,
                    help="pace factor (ai: on the QSS profile, default the AI's 0.93; scripted: 1.0)")
     p.add_argument("--laps", type=int, default=1, help="flying laps to drive")
+    p.add_argument("--substeps", type=int, default=None,
+                   help="physics substeps per 0.1 s step (default: the env's, 5; 10 until session 12)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(fn=cmd_lap)
 

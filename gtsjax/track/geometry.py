@@ -242,7 +242,7 @@ def project_frame_near(track: Track, pos: jax.Array, idx: jax.Array):
     and the returned index is the foot's nearer end of its segment, which keeps that
     precondition from call to call. (A 10 ms physics substep moves a car 1 m at 100 m/s; the
     built-in tracks' spacing is 2 m. The default 20 ms substep could move one 2.4 m at the speed
-    limit, so there `Env.for_track` searches instead.)
+    limit, so there the env searches instead: `Env.wall_search`.)
 
     Between half a spacing and one spacing of travel per call, a foot beyond idx +- 1 is clamped to
     that end point for the call: s is short by the overshoot o and d is off by about

@@ -88,6 +88,31 @@ def published_figures(p: VehicleParams | None = None, dt: float | None = None) -
     }
 
 
+# Speeds (m/s) at which `lateral_modes` checks the explicit substep: the low-speed blend to top speed.
+MODE_SPEEDS = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0)
+
+
+def lateral_modes(dt: float, p: VehicleParams | None = None, speeds=MODE_SPEEDS) -> list[dict]:
+    """Stability of one explicit substep of dt seconds: for a car driving straight at each speed,
+    the spectral radius of the substep's Jacobian in (v_y, r) (< 1: the lateral and yaw modes
+    decay) and whether an eigenvalue is negative ("alternating": the mode changes sign from one
+    substep to the next, where the step overshoots). docs/model.md, "Substeps"."""
+    p = audi_tt_cup() if p is None else p
+
+    def step(x, v):
+        car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0), vx=v, vy=x[0], r=x[1],
+                       steer=jnp.float32(0), ax=jnp.float32(0))
+        n = substep(car, jnp.float32(0), jnp.float32(0), p, dt)
+        return jnp.stack([n.vy, n.r])
+
+    rows = []
+    for v in speeds:
+        ev = np.linalg.eigvals(np.asarray(jax.jacobian(step)(jnp.zeros(2), jnp.float32(v)), np.float64))
+        rows.append({"v_mps": float(v), "spectral_radius": float(np.max(np.abs(ev))),
+                     "alternating": bool(np.any((np.abs(ev.imag) < 1e-9) & (ev.real < -1e-3)))})
+    return rows
+
+
 # Published or reported figures (docs/model.md gives the sources).
 PUBLISHED = {
     "zero_to_100_kmh_s": 4.5,  # estimates for the TT Cup 4.4-4.5 s
