@@ -16,6 +16,12 @@ class UserError(Exception):
     """An error caused by the user's input: printed as one line, exit status 2."""
 
 
+def check_count(flag: str, value) -> None:
+    """UserError unless an optional count option (`--substeps`, `--devices`) is unset or >= 1."""
+    if value is not None and value < 1:
+        raise UserError(f"{flag}: expected a count >= 1, got {value}")
+
+
 def _known_errors():
     errs = [UserError, OSError]  # OSError: missing / unreadable / not-a-directory paths
     from gtsjax.track.geometry import TrackError
@@ -47,10 +53,8 @@ def cmd_bench(args):
     if args.what == "sim":
         from gtsjax.devices import cpu_cores, request_cpu_devices
 
-        if args.devices is not None and args.devices < 1:
-            raise UserError(f"--devices: expected a count >= 1, got {args.devices}")
-        if args.substeps is not None and args.substeps < 1:
-            raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
+        check_count("--devices", args.devices)
+        check_count("--substeps", args.substeps)
         # Default: one CPU device per core, unless JAX_NUM_CPU_DEVICES or XLA_FLAGS' host device
         # count say otherwise, or jax has already started (then: the devices it has); on a GPU
         # host, its GPUs.

@@ -20,14 +20,13 @@ import json
 
 
 def cmd_lap(args) -> None:
-    from gtsjax.cli import UserError, _load_track
+    from gtsjax.cli import UserError, _load_track, check_count
 
     if args.laps < 1:
         raise UserError(f"--laps must be >= 1, got {args.laps}")
     if args.pace is not None and not (0.1 <= args.pace <= 1.5):
         raise UserError(f"--pace must be in [0.1, 1.5], got {args.pace}")
-    if args.substeps is not None and args.substeps < 1:
-        raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
+    check_count("--substeps", args.substeps)
     track = _load_track(args)  # TrackError -> one line, exit 2 (gtsjax.cli.main)
 
     from gtsjax.opponents.ai import DEFAULT_PACE, ai_driver, ai_driver_params, drive_laps, qss_profile

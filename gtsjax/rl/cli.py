@@ -96,7 +96,7 @@ def parse_target_entropy(text: str) -> float | tuple[float, ...]:
 
 
 def _cfg(args):
-    from gtsjax.cli import UserError
+    from gtsjax.cli import UserError, check_count
     from gtsjax.rl.train import PRESETS
 
     cfg = PRESETS[args.preset]
@@ -140,9 +140,8 @@ def _cfg(args):
         if not (math.isfinite(args.wall_friction) and args.wall_friction >= 0):
             raise UserError(f"--wall-friction must be a finite number >= 0, got {args.wall_friction}")
         over["wall_friction"] = args.wall_friction
+    check_count("--substeps", args.substeps)
     if args.substeps is not None:
-        if args.substeps < 1:
-            raise UserError(f"--substeps: expected a count >= 1, got {args.substeps}")
         over["substeps"] = args.substeps
     return dataclasses.replace(cfg, **over)
 
