@@ -289,6 +289,48 @@ def test_sac_losses_gradients_equal_the_unshared_textbook_losses():
         assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in jax.tree.leaves(part))
 
 
+@pytest.mark.parametrize("batch_size, grad_chunk, chunks", [
+    (4096, 1024, 4), (3000, 1024, 3), (2048, 1000, 4), (1024, 1024, 1), (1000, 1024, 1), (4096, 0, 1),
+    (1025, 1024, 1),  # 1025 = 5^2 x 41: no split into 2-4 equal chunks, so one pass
+])
+def test_grad_chunks_are_the_fewest_equal_chunks_of_at_most_grad_chunk_rows(batch_size, grad_chunk, chunks):
+    assert sac.grad_chunks(batch_size, grad_chunk) == chunks
+
+
+@pytest.mark.parametrize("config", [TINY, PER_ACTION], ids=["summed_alpha", "per_action_alpha"])
+def test_chunked_losses_and_gradients_equal_the_one_pass_ones(config):
+    # 12 rows in 3 chunks of 4 (a lax.scan) against one pass: same noise rows, same means.
+    state = sac.sac_init(jax.random.key(0), config, OBS, ACT)
+    rng = np.random.default_rng(4)
+    state = state.replace(target_critic_params=jax.tree.map(
+        lambda x: x + jnp.asarray(0.3 * rng.normal(size=x.shape), jnp.float32), state.target_critic_params))
+    batch, key = make_batch(6, b=12), jax.random.key(10)
+    f = jax.jit(sac.loss_and_grads, static_argnames="config")
+    one = f(key, state, batch, config=dataclasses.replace(config, grad_chunk=0))
+    assert sac.grad_chunks(12, 4) == 3
+    chunked = f(key, state, batch, config=dataclasses.replace(config, grad_chunk=4))
+    assert jax.tree.structure(one) == jax.tree.structure(chunked)
+    for x, y in zip(jax.tree.leaves(one), jax.tree.leaves(chunked)):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=2e-5, atol=1e-6)
+    # not vacuous: the losses differ between chunks (a chunk's own value is not the mean)
+    first = f(key, state, jax.tree.map(lambda x: x[:4], batch), config=dataclasses.replace(config, grad_chunk=0))
+    assert abs(float(first[0][0]) - float(one[0][0])) > 1e-3
+    # and the default (key -> noise) is the noise sac_losses draws from the same key
+    lc, la, lal, _ = sac_losses(key, state.actor_params, state.critic_params, state.target_critic_params,
+                                state.log_alpha, batch, config=config)
+    np.testing.assert_allclose(np.asarray(one[0]), np.asarray([lc, la, lal]), rtol=1e-6)  # compiled apart
+
+
+def test_chunked_update_equals_the_one_pass_update():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    batch, key = make_batch(7, b=16), jax.random.key(11)
+    s1, m1 = sac.sac_update(key, state, batch, config=dataclasses.replace(TINY, grad_chunk=0))
+    s2, m2 = sac.sac_update(key, state, batch, config=dataclasses.replace(TINY, grad_chunk=8))
+    for x, y in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2))):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-5, atol=1e-6)
+    assert int(s2.step) == 1 and float(m2["alpha"]) == float(m1["alpha"]) == 1.0
+
+
 def test_per_action_temperature_moves_each_alpha_towards_its_own_target():
     # One component's target far above its entropy, the other's far below: their alphas part ways.
     cfg = dataclasses.replace(PER_ACTION, target_entropy=(10.0, -10.0))

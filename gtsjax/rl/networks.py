@@ -205,31 +205,36 @@ def squashed_log_prob(u: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.
     return gaussian_log_prob(u, mean, log_std) - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
 
 
-def _reparameterised(key: jax.Array, params: dict, obs: jax.Array, matmul_dtype: str | None = None):
-    """(eps, log_std, u = mean + std * eps), each (..., act_dim)."""
+def _reparameterised(key: jax.Array | None, params: dict, obs: jax.Array, matmul_dtype: str | None = None,
+                     eps: jax.Array | None = None):
+    """(eps, log_std, u = mean + std * eps), each (..., act_dim); eps drawn from key unless given."""
     mean, log_std = actor_apply(params, obs, matmul_dtype)
-    eps = jax.random.normal(key, mean.shape, mean.dtype)
+    if eps is None:
+        eps = jax.random.normal(key, mean.shape, mean.dtype)
     return eps, log_std, mean + jnp.exp(log_std) * eps
 
 
-def actor_sample(key: jax.Array, params: dict, obs: jax.Array,
-                 matmul_dtype: str | None = None) -> tuple[jax.Array, jax.Array]:
-    """Reparameterised sample: (action in (-1, 1), log_prob). obs (..., obs_dim) -> (..., act_dim), (...)."""
-    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype)
+def actor_sample(key: jax.Array | None, params: dict, obs: jax.Array, matmul_dtype: str | None = None,
+                 eps: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised sample: (action in (-1, 1), log_prob). obs (..., obs_dim) -> (..., act_dim), (...).
+
+    eps (..., act_dim): the standard normal draw to use (key is then ignored); by default it is
+    `jax.random.normal(key, (..., act_dim))`, so passing that draw gives the same sample."""
+    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype, eps)
     # Gaussian term written with eps directly (z == eps): cheaper and exact.
     logp = jnp.sum(-0.5 * eps * eps - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
     logp = logp - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
     return jnp.tanh(u), logp
 
 
-def actor_sample_per_action(key: jax.Array, params: dict, obs: jax.Array,
-                            matmul_dtype: str | None = None) -> tuple[jax.Array, jax.Array]:
+def actor_sample_per_action(key: jax.Array | None, params: dict, obs: jax.Array, matmul_dtype: str | None = None,
+                            eps: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """`actor_sample` with the log-probability of each action component: (..., act_dim) twice.
 
     The diagonal Gaussian and the element-wise tanh factorise over the components, so the last
     axis sums to `actor_sample`'s log_prob for the same key (up to rounding).
     """
-    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype)
+    eps, log_std, u = _reparameterised(key, params, obs, matmul_dtype, eps)
     logp = -0.5 * eps * eps - log_std - 0.5 * math.log(2.0 * math.pi) - tanh_log_det_jacobian(u)
     return jnp.tanh(u), logp
 

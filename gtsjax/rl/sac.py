@@ -5,8 +5,10 @@ learning rate 1e-3, gamma 0.99; replay 1e6 and 4e4 start steps live with the tra
 
 One `sac_update` is one jitted function that computes the critic, actor and temperature losses and
 gradients from the same pre-update parameters in one pass (a simultaneous update; brax and CleanRL
-run them one after another) and then applies Adam and the Polyak target update. Actions are in policy
-units [-1, 1]; `gtsjax.rl.networks.to_env_action(a, config.action_scale)` maps them to env units.
+run them one after another) and then applies Adam and the Polyak target update; a batch larger than
+`SACConfig.grad_chunk` rows is computed in chunks whose gradients are averaged (`loss_and_grads`).
+Actions are in policy units [-1, 1]; `gtsjax.rl.networks.to_env_action(a, config.action_scale)` maps
+them to env units.
 
 Bootstrapping: target = r + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha * log pi(a'|s')),
 a' ~ pi(.|s'). Truncated transitions still bootstrap (truncation only ends the episode).
@@ -74,6 +76,12 @@ class SACConfig:
     matmul_dtype: str = "float32"
     """Products of the update's wide layers: "float32", or "bfloat16" for mixed precision
     (bfloat16 operands, float32 accumulation; `gtsjax.rl.networks.matmul`). Acting is always float32."""
+    grad_chunk: int = 1024
+    """Rows per chunk of the losses and gradients: a larger mini-batch is split into `grad_chunks`
+    equal chunks, run one after another in a `lax.scan`, and their gradients averaged: the same
+    gradient as one pass (to float rounding; the same noise draws), computed with each chunk's
+    activations small enough to stay in the CPU's cache (batch 4096 on the 2-core CPU: 1.28-1.40x the
+    updates/s of one pass, docs/benchmarks.md). 0 means one pass at any batch size."""
 
     def __post_init__(self):
         # A list (e.g. from a config.json) means per-action targets too, and must stay hashable.
@@ -144,13 +152,15 @@ def _initial_log_alpha(config: SACConfig, act_dim: int) -> jax.Array:
     return jnp.full(_log_alpha_shape(config, act_dim), math.log(config.init_alpha), jnp.float32)
 
 
-def _sample_with_entropy_term(key: jax.Array, actor_params, obs: jax.Array, alpha, config: SACConfig):
+def _sample_with_entropy_term(key: jax.Array | None, actor_params, obs: jax.Array, alpha, config: SACConfig,
+                              eps: jax.Array | None = None):
     """(a, log_prob, alpha log pi(a|s)): a ~ pi(s) (..., act_dim); log_prob (...) summed over the
-    components, or (..., act_dim) with per-action temperatures; the weighted term is (...)."""
+    components, or (..., act_dim) with per-action temperatures; the weighted term is (...).
+    eps: the standard normal draw (..., act_dim) to use instead of one from key."""
     if per_action_temperature(config):
-        a, logp = nets.actor_sample_per_action(key, actor_params, obs, config.matmul_dtype)
+        a, logp = nets.actor_sample_per_action(key, actor_params, obs, config.matmul_dtype, eps)
         return a, logp, jnp.sum(alpha * logp, axis=-1)
-    a, logp = nets.actor_sample(key, actor_params, obs, config.matmul_dtype)
+    a, logp = nets.actor_sample(key, actor_params, obs, config.matmul_dtype, eps)
     return a, logp, alpha * logp
 
 
@@ -202,21 +212,34 @@ def _check_batch(state: SACState, batch: Transition, config: SACConfig) -> None:
 
 
 def critic_target(
-    key: jax.Array, actor_params, target_critic_params, alpha, batch: Transition, config: SACConfig
+    key: jax.Array | None, actor_params, target_critic_params, alpha, batch: Transition, config: SACConfig,
+    eps: jax.Array | None = None,
 ) -> jax.Array:
     """r * reward_scale + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha log pi(a'|s')), a' ~ pi(s').
 
-    alpha: () or, with per-action temperatures, (act_dim,)."""
-    next_a, _, ent_term = _sample_with_entropy_term(key, actor_params, batch.next_obs, alpha, config)
+    alpha: () or, with per-action temperatures, (act_dim,). eps (B, act_dim): the noise of a'
+    (default `jax.random.normal(key, (B, act_dim))`)."""
+    next_a, _, ent_term = _sample_with_entropy_term(key, actor_params, batch.next_obs, alpha, config, eps)
     q_next = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, next_a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
     y = config.reward_scale * batch.reward + config.gamma * mask * (q_next - ent_term)
     return jax.lax.stop_gradient(y)
 
 
-def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params, log_alpha,
-               batch: Transition, config: SACConfig):
+def sac_noise(key: jax.Array, batch_size: int, act_dim: int) -> tuple[jax.Array, jax.Array]:
+    """The standard normal draws of one update, (eps_next, eps_pi), each (batch_size, act_dim):
+    the noise of a' ~ pi(s') in the critic target and of a~ ~ pi(s) in the actor loss."""
+    k_next, k_pi = jax.random.split(key)
+    return (jax.random.normal(k_next, (batch_size, act_dim), jnp.float32),
+            jax.random.normal(k_pi, (batch_size, act_dim), jnp.float32))
+
+
+def sac_losses(key: jax.Array | None, actor_params, critic_params, target_critic_params, log_alpha,
+               batch: Transition, config: SACConfig, noise: tuple[jax.Array, jax.Array] | None = None):
     """(critic_loss, actor_loss, alpha_loss, aux) at the given parameters.
+
+    noise: `sac_noise(key, B, act_dim)` (the default, drawn from key) or the rows of it that
+    belong to `batch` (a chunk of a larger batch, `loss_and_grads`).
 
     critic_loss = sum_j mean_b 0.5 (Q_j(s,a) - y)^2
     actor_loss  = mean_b (alpha log pi(a~|s) - min_j Q_j(s, a~)),  a~ ~ pi(s) reparameterised
@@ -224,16 +247,16 @@ def sac_losses(key: jax.Array, actor_params, critic_params, target_critic_params
     With per-action temperatures: alpha log pi -> sum_i alpha_i log pi_i and
     alpha_loss = sum_i mean_b -log_alpha_i (log pi_i(a~|s) + target_entropy_i).
     """
-    k_next, k_pi = jax.random.split(key)
     act_dim = batch.action.shape[-1]
+    eps_next, eps_pi = sac_noise(key, batch.action.shape[0], act_dim) if noise is None else noise
     alpha = jnp.exp(log_alpha)
     sg_alpha = jax.lax.stop_gradient(alpha)
-    y = critic_target(k_next, actor_params, target_critic_params, sg_alpha, batch, config)
+    y = critic_target(None, actor_params, target_critic_params, sg_alpha, batch, config, eps_next)
     # The critics see the same observations in both terms: their first-layer obs product is shared.
     feats = nets.critic_obs_features(critic_params, batch.obs, config.matmul_dtype)
     q = nets.critic_apply_features(critic_params, feats, batch.action, config.matmul_dtype)
     critic_loss = jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1))
-    a_pi, logp, ent_term = _sample_with_entropy_term(k_pi, actor_params, batch.obs, sg_alpha, config)
+    a_pi, logp, ent_term = _sample_with_entropy_term(None, actor_params, batch.obs, sg_alpha, config, eps_pi)
     sg = jax.lax.stop_gradient
     q_pi = jnp.min(nets.critic_apply_features(sg(critic_params), sg(feats), a_pi, config.matmul_dtype), axis=0)
     actor_loss = jnp.mean(ent_term - q_pi)
@@ -265,19 +288,61 @@ def select_tree(pred: jax.Array, on_true, on_false):
     return jax.lax.cond(pred, lambda: on_true, lambda: on_false)
 
 
+def grad_chunks(batch_size: int, grad_chunk: int) -> int:
+    """How many equal chunks `loss_and_grads` splits a mini-batch into: the fewest of at most
+    `grad_chunk` rows that divide it (searched up to twice that count), else 1 (one pass)."""
+    if grad_chunk <= 0 or batch_size <= grad_chunk:
+        return 1
+    n0 = -(-batch_size // grad_chunk)
+    return next((n for n in range(n0, 2 * n0 + 1) if batch_size % n == 0), 1)
+
+
+def loss_and_grads(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
+    """((critic_loss, actor_loss, alpha_loss), aux, (g_actor, g_critic, g_alpha)) of the batch at
+    the state's parameters, with the noise `sac_noise(key, B, act_dim)`.
+
+    With `grad_chunks(B, config.grad_chunk)` = n > 1 the batch is cut into n chunks of consecutive
+    rows, each chunk's losses and gradients computed in one step of a `lax.scan`, and all of them
+    averaged: every loss is a mean over rows, so this is the one-pass result up to float rounding.
+    """
+    b, act_dim = batch.action.shape
+    noise = sac_noise(key, b, act_dim)
+
+    def chunk(rows: Transition, rows_noise):
+        def total_loss(params):
+            actor_p, critic_p, log_alpha = params
+            lc, la, lal, aux = sac_losses(None, actor_p, critic_p, state.target_critic_params, log_alpha, rows,
+                                          config, rows_noise)
+            # The three losses touch disjoint parameters (stop_gradients inside), so one backward
+            # pass over their sum gives each loss's own gradient.
+            return lc + la + lal, (jnp.stack([lc, la, lal]), aux)
+
+        params = (state.actor_params, state.critic_params, state.log_alpha)
+        (_, (losses, aux)), grads = jax.value_and_grad(total_loss, has_aux=True)(params)
+        return losses, aux, grads
+
+    n = grad_chunks(b, config.grad_chunk)
+    if n == 1:
+        losses, aux, grads = chunk(batch, noise)
+    else:
+        split = lambda x: x.reshape(n, b // n, *x.shape[1:])
+
+        def body(acc, xs):
+            return jax.tree.map(jnp.add, acc, chunk(*xs)), None
+
+        xs = jax.tree.map(split, (batch, noise))
+        shapes = jax.eval_shape(chunk, *jax.tree.map(lambda x: x[0], xs))
+        total, _ = jax.lax.scan(body, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), xs)
+        losses, aux, grads = jax.tree.map(lambda x: x / n, total)
+        aux = {**aux, "alpha": jnp.exp(state.log_alpha)}  # the same in every chunk: not an average
+    return losses, aux, grads
+
+
 def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
     _check_batch(state, batch, config)
     opt_a, opt_c, opt_al = _optimizers(config)
-
-    def total_loss(params):
-        actor_p, critic_p, log_alpha = params
-        lc, la, lal, aux = sac_losses(key, actor_p, critic_p, state.target_critic_params, log_alpha, batch, config)
-        # The three losses touch disjoint parameters (stop_gradients inside), so one backward pass
-        # over their sum gives each loss's own gradient.
-        return lc + la + lal, (lc, la, lal, aux)
-
-    params = (state.actor_params, state.critic_params, state.log_alpha)
-    (_, (lc, la, lal, aux)), (g_actor, g_critic, g_alpha) = jax.value_and_grad(total_loss, has_aux=True)(params)
+    losses, aux, (g_actor, g_critic, g_alpha) = loss_and_grads(key, state, batch, config)
+    lc, la, lal = losses[0], losses[1], losses[2]
 
     upd, actor_os = opt_a.update(g_actor, state.actor_opt_state, state.actor_params)
     actor_p = optax.apply_updates(state.actor_params, _decayed(upd, state.step, config))
@@ -295,7 +360,6 @@ def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACC
         actor_opt_state=actor_os, critic_opt_state=critic_os, log_alpha=log_alpha,
         alpha_opt_state=alpha_os, step=state.step + 1,
     )
-    losses = jnp.stack([lc, la, lal])
     ok = finite_step(losses, (g_actor, g_critic, g_alpha))
     out = select_tree(ok, new, state)
     out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
