@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from gtsjax import replay
 from gtsjax.rl import networks as nets
-from gtsjax.rl import sac, td3
+from gtsjax.rl import chunks, sac, td3
 
 OBS, ACT = 3, 2
 TINY = sac.SACConfig(hidden=(4, 4), gamma=0.9, tau=0.1, lr=1e-2, action_scale=(1.0, 1.0))
@@ -289,12 +289,12 @@ def test_sac_losses_gradients_equal_the_unshared_textbook_losses():
         assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in jax.tree.leaves(part))
 
 
-@pytest.mark.parametrize("batch_size, grad_chunk, chunks", [
+@pytest.mark.parametrize("batch_size, grad_chunk, n_chunks", [
     (4096, 1024, 4), (3000, 1024, 3), (2048, 1000, 4), (1024, 1024, 1), (1000, 1024, 1), (4096, 0, 1),
     (1025, 1024, 1),  # 1025 = 5^2 x 41: no split into 2-4 equal chunks, so one pass
 ])
-def test_grad_chunks_are_the_fewest_equal_chunks_of_at_most_grad_chunk_rows(batch_size, grad_chunk, chunks):
-    assert sac.grad_chunks(batch_size, grad_chunk) == chunks
+def test_grad_chunks_are_the_fewest_equal_chunks_of_at_most_grad_chunk_rows(batch_size, grad_chunk, n_chunks):
+    assert chunks.grad_chunks(batch_size, grad_chunk) == n_chunks
 
 
 @pytest.mark.parametrize("config", [TINY, PER_ACTION], ids=["summed_alpha", "per_action_alpha"])
@@ -307,7 +307,7 @@ def test_chunked_losses_and_gradients_equal_the_one_pass_ones(config):
     batch, key = make_batch(6, b=12), jax.random.key(10)
     f = jax.jit(sac.loss_and_grads, static_argnames="config")
     one = f(key, state, batch, config=dataclasses.replace(config, grad_chunk=0))
-    assert sac.grad_chunks(12, 4) == 3
+    assert chunks.grad_chunks(12, 4) == 3
     chunked = f(key, state, batch, config=dataclasses.replace(config, grad_chunk=4))
     assert jax.tree.structure(one) == jax.tree.structure(chunked)
     for x, y in zip(jax.tree.leaves(one), jax.tree.leaves(chunked)):
@@ -532,6 +532,22 @@ def test_td3_delayed_actor_and_skip():
     a = td3.td3_act(jax.random.key(0), s3, b.obs, True)
     np.testing.assert_allclose(np.asarray(a), np.asarray(nets.det_actor_apply(s3.actor_params, b.obs)), rtol=1e-6, atol=1e-6)
     assert bool(jnp.all(jnp.abs(td3.td3_act(jax.random.key(0), s3, b.obs, False, 5.0)) <= 1))
+
+
+def test_td3_chunked_updates_equal_the_one_pass_updates_critic_and_delayed_actor():
+    # Two updates (the second updates the actor and the targets), 16 rows in 2 chunks of 8.
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    b = make_batch(8, b=16)
+    one, chunked = (dataclasses.replace(TD3TINY, grad_chunk=c) for c in (0, 8))
+    assert chunks.grad_chunks(16, 8) == 2
+    s1, s2 = s, s
+    for k in (5, 6):
+        s1, m1 = td3.td3_update(jax.random.key(k), s1, b, one)
+        s2, m2 = td3.td3_update(jax.random.key(k), s2, b, chunked)
+        for x, y in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2))):
+            np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-5, atol=1e-6)
+    assert bool(m2["actor_updated"]) and np.isfinite(float(m2["actor_loss"]))
+    assert not np.array_equal(np.asarray(s2.actor_params["out"]["w"]), np.asarray(s.actor_params["out"]["w"]))
 
 
 def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():

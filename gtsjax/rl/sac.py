@@ -37,6 +37,7 @@ from flax import struct
 
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
+from gtsjax.rl.chunks import GRAD_CHUNK, grad_chunks, mean_value_and_grad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,12 +77,12 @@ class SACConfig:
     matmul_dtype: str = "float32"
     """Products of the update's wide layers: "float32", or "bfloat16" for mixed precision
     (bfloat16 operands, float32 accumulation; `gtsjax.rl.networks.matmul`). Acting is always float32."""
-    grad_chunk: int = 1024
-    """Rows per chunk of the losses and gradients: a larger mini-batch is split into `grad_chunks`
-    equal chunks, run one after another in a `lax.scan`, and their gradients averaged: the same
-    gradient as one pass (to float rounding; the same noise draws), computed with each chunk's
-    activations small enough to stay in the CPU's cache (batch 4096 on the 2-core CPU: 1.28-1.40x the
-    updates/s of one pass, docs/benchmarks.md). 0 means one pass at any batch size."""
+    grad_chunk: int = GRAD_CHUNK
+    """Rows per chunk of the losses and gradients: a larger mini-batch is split into
+    `chunks.grad_chunks` equal chunks, run one after another in a `lax.scan`, and their gradients
+    averaged: the same gradient as one pass (to float rounding; the same noise draws), computed with
+    each chunk's activations small enough to stay in the CPU's cache (batch 4096 on the 2-core CPU:
+    1.28-1.40x the updates/s of one pass, docs/benchmarks.md). 0 means one pass at any batch size."""
 
     def __post_init__(self):
         # A list (e.g. from a config.json) means per-action targets too, and must stay hashable.
@@ -288,52 +289,28 @@ def select_tree(pred: jax.Array, on_true, on_false):
     return jax.lax.cond(pred, lambda: on_true, lambda: on_false)
 
 
-def grad_chunks(batch_size: int, grad_chunk: int) -> int:
-    """How many equal chunks `loss_and_grads` splits a mini-batch into: the fewest of at most
-    `grad_chunk` rows that divide it (searched up to twice that count), else 1 (one pass)."""
-    if grad_chunk <= 0 or batch_size <= grad_chunk:
-        return 1
-    n0 = -(-batch_size // grad_chunk)
-    return next((n for n in range(n0, 2 * n0 + 1) if batch_size % n == 0), 1)
-
-
 def loss_and_grads(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
     """((critic_loss, actor_loss, alpha_loss), aux, (g_actor, g_critic, g_alpha)) of the batch at
     the state's parameters, with the noise `sac_noise(key, B, act_dim)`.
 
     With `grad_chunks(B, config.grad_chunk)` = n > 1 the batch is cut into n chunks of consecutive
-    rows, each chunk's losses and gradients computed in one step of a `lax.scan`, and all of them
-    averaged: every loss is a mean over rows, so this is the one-pass result up to float rounding.
+    rows whose losses and gradients are averaged (`chunks.mean_value_and_grad`, a `lax.scan`):
+    every loss is a mean over rows, so this is the one-pass result up to float rounding.
     """
     b, act_dim = batch.action.shape
-    noise = sac_noise(key, b, act_dim)
 
-    def chunk(rows: Transition, rows_noise):
-        def total_loss(params):
-            actor_p, critic_p, log_alpha = params
-            lc, la, lal, aux = sac_losses(None, actor_p, critic_p, state.target_critic_params, log_alpha, rows,
-                                          config, rows_noise)
-            # The three losses touch disjoint parameters (stop_gradients inside), so one backward
-            # pass over their sum gives each loss's own gradient.
-            return lc + la + lal, (jnp.stack([lc, la, lal]), aux)
+    def total_loss(params, rows):
+        (actor_p, critic_p, log_alpha), (rows_batch, rows_noise) = params, rows
+        lc, la, lal, aux = sac_losses(None, actor_p, critic_p, state.target_critic_params, log_alpha, rows_batch,
+                                      config, rows_noise)
+        # The three losses touch disjoint parameters (stop_gradients inside), so one backward pass
+        # over their sum gives each loss's own gradient.
+        return lc + la + lal, (jnp.stack([lc, la, lal]), aux)
 
-        params = (state.actor_params, state.critic_params, state.log_alpha)
-        (_, (losses, aux)), grads = jax.value_and_grad(total_loss, has_aux=True)(params)
-        return losses, aux, grads
-
+    params = (state.actor_params, state.critic_params, state.log_alpha)
     n = grad_chunks(b, config.grad_chunk)
-    if n == 1:
-        losses, aux, grads = chunk(batch, noise)
-    else:
-        split = lambda x: x.reshape(n, b // n, *x.shape[1:])
-
-        def body(acc, xs):
-            return jax.tree.map(jnp.add, acc, chunk(*xs)), None
-
-        xs = jax.tree.map(split, (batch, noise))
-        shapes = jax.eval_shape(chunk, *jax.tree.map(lambda x: x[0], xs))
-        total, _ = jax.lax.scan(body, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), xs)
-        losses, aux, grads = jax.tree.map(lambda x: x / n, total)
+    (_, (losses, aux)), grads = mean_value_and_grad(total_loss, params, (batch, sac_noise(key, b, act_dim)), n)
+    if n > 1:
         aux = {**aux, "alpha": jnp.exp(state.log_alpha)}  # the same in every chunk: not an average
     return losses, aux, grads
 

@@ -19,6 +19,7 @@ from flax import struct
 
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
+from gtsjax.rl.chunks import GRAD_CHUNK, grad_chunks, mean_value_and_grad
 from gtsjax.rl.sac import finite_step, select_tree
 
 
@@ -51,6 +52,10 @@ class TD3Config:
     matmul_dtype: str = "float32"
     """Products of the update's wide layers: "float32" or "bfloat16" (mixed precision, as
     `SACConfig.matmul_dtype`). Acting is always float32."""
+    grad_chunk: int = GRAD_CHUNK
+    """Rows per chunk of the critic's and the actor's losses and gradients (as
+    `SACConfig.grad_chunk`: a larger batch in equal chunks in a `lax.scan`, gradients averaged;
+    0: one pass)."""
 
     def __post_init__(self):
         nets.check_matmul_dtype("TD3Config.matmul_dtype", self.matmul_dtype)
@@ -82,16 +87,22 @@ def td3_init(key: jax.Array, config: TD3Config, obs_dim: int, act_dim: int) -> T
     )
 
 
-def target_action(key: jax.Array, target_actor_params, next_obs: jax.Array, config: TD3Config) -> jax.Array:
-    """Smoothed target action clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, policy_noise^2)."""
+def target_action(key: jax.Array | None, target_actor_params, next_obs: jax.Array, config: TD3Config,
+                  z: jax.Array | None = None) -> jax.Array:
+    """Smoothed target action clip(mu'(s') + clip(eps, -c, c), -1, 1), eps = policy_noise * z,
+    z ~ N(0, 1) drawn from key (..., act_dim) unless given."""
     mu = nets.det_actor_apply(target_actor_params, next_obs, config.matmul_dtype)
-    eps = config.policy_noise * jax.random.normal(key, mu.shape, mu.dtype)
+    if z is None:
+        z = jax.random.normal(key, mu.shape, mu.dtype)
+    eps = config.policy_noise * z
     return jnp.clip(mu + jnp.clip(eps, -config.noise_clip, config.noise_clip), -1.0, 1.0)
 
 
-def critic_target(key, target_actor_params, target_critic_params, batch: Transition, config: TD3Config):
-    """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~)."""
-    a = target_action(key, target_actor_params, batch.next_obs, config)
+def critic_target(key, target_actor_params, target_critic_params, batch: Transition, config: TD3Config,
+                  z: jax.Array | None = None):
+    """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~); z: the smoothing noise's
+    standard normal draw (B, act_dim), default `jax.random.normal(key, (B, act_dim))`."""
+    a = target_action(key, target_actor_params, batch.next_obs, config, z)
     q = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
     return jax.lax.stop_gradient(config.reward_scale * batch.reward + config.gamma * mask * q)
@@ -99,22 +110,26 @@ def critic_target(key, target_actor_params, target_critic_params, batch: Transit
 
 def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3Config):
     opt = optax.adam(config.lr)
-    y = critic_target(key, state.target_actor_params, state.target_critic_params, batch, config)
+    b, act_dim = batch.action.shape
+    n = grad_chunks(b, config.grad_chunk)  # both losses in chunks of rows (`chunks`)
+    z = jax.random.normal(key, (b, act_dim), jnp.float32)
 
-    def critic_loss(cp):
-        q = nets.critic_apply(cp, batch.obs, batch.action, config.matmul_dtype)
+    def critic_loss(cp, rows):
+        rows_batch, rows_z = rows
+        y = critic_target(None, state.target_actor_params, state.target_critic_params, rows_batch, config, rows_z)
+        q = nets.critic_apply(cp, rows_batch.obs, rows_batch.action, config.matmul_dtype)
         return jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1)), jnp.mean(q)
 
-    (lc, q_mean), g = jax.value_and_grad(critic_loss, has_aux=True)(state.critic_params)
+    (lc, q_mean), g = mean_value_and_grad(critic_loss, state.critic_params, (batch, z), n)
     upd, critic_os = opt.update(g, state.critic_opt_state, state.critic_params)
     critic_p = optax.apply_updates(state.critic_params, upd)
 
     def actor_step(_):
-        def actor_loss(ap):
-            a = nets.det_actor_apply(ap, batch.obs, config.matmul_dtype)
-            return -jnp.mean(nets.critic_apply(critic_p, batch.obs, a, config.matmul_dtype)[0])  # Q1 only, as in TD3
+        def actor_loss(ap, obs):
+            a = nets.det_actor_apply(ap, obs, config.matmul_dtype)
+            return -jnp.mean(nets.critic_apply(critic_p, obs, a, config.matmul_dtype)[0]), ()  # Q1 only, as in TD3
 
-        la, ga = jax.value_and_grad(actor_loss)(state.actor_params)
+        (la, _), ga = mean_value_and_grad(actor_loss, state.actor_params, batch.obs, n)
         u, aos = opt.update(ga, state.actor_opt_state, state.actor_params)
         ap = optax.apply_updates(state.actor_params, u)
         tap = optax.incremental_update(ap, state.target_actor_params, config.tau)
