@@ -292,9 +292,29 @@ def test_sac_losses_gradients_equal_the_unshared_textbook_losses():
 @pytest.mark.parametrize("batch_size, grad_chunk, n_chunks", [
     (4096, 1024, 4), (3000, 1024, 3), (2048, 1000, 4), (1024, 1024, 1), (1000, 1024, 1), (4096, 0, 1),
     (1025, 1024, 1),  # 1025 = 5^2 x 41: no split into 2-4 equal chunks, so one pass
+    (4096, None, 4),  # the default on a CPU backend (the tests run on one): 1,024 rows
 ])
 def test_grad_chunks_are_the_fewest_equal_chunks_of_at_most_grad_chunk_rows(batch_size, grad_chunk, n_chunks):
     assert chunks.grad_chunks(batch_size, grad_chunk) == n_chunks
+
+
+def test_grad_chunk_default_is_1024_rows_on_cpu_and_bad_values_are_rejected_by_name():
+    assert jax.default_backend() == "cpu" and chunks.resolve_grad_chunk(None) == 1024
+    assert chunks.resolve_grad_chunk(0) == 0 and chunks.resolve_grad_chunk(512) == 512
+    for cls, name in [(sac.SACConfig, "SACConfig.grad_chunk"), (td3.TD3Config, "TD3Config.grad_chunk")]:
+        for bad in (-1, 2.5, True):
+            with pytest.raises(ValueError, match=name):
+                cls(grad_chunk=bad)
+
+
+def test_mean_value_and_grad_rejects_rows_that_do_not_split_into_equal_chunks():
+    f = lambda p, rows: (jnp.mean(rows[0] * p), ())
+    with pytest.raises(ValueError, match="same leading batch size, divisible by n = 2"):
+        chunks.mean_value_and_grad(f, jnp.float32(1.0), (jnp.ones(6), jnp.ones(4)), 2)
+    with pytest.raises(ValueError, match="divisible by n = 4"):
+        chunks.mean_value_and_grad(f, jnp.float32(1.0), (jnp.ones(6),), 4)
+    (v, _), g = chunks.mean_value_and_grad(f, jnp.float32(2.0), (jnp.arange(6.0),), 3)
+    assert float(v) == 5.0 and float(g) == 2.5  # mean(2 x) and mean(x) of 0..5
 
 
 @pytest.mark.parametrize("config", [TINY, PER_ACTION], ids=["summed_alpha", "per_action_alpha"])
@@ -329,6 +349,24 @@ def test_chunked_update_equals_the_one_pass_update():
     for x, y in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2))):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-5, atol=1e-6)
     assert int(s2.step) == 1 and float(m2["alpha"]) == float(m1["alpha"]) == 1.0
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_chunked_update_with_a_non_finite_row_in_a_later_chunk_is_skipped(algo):
+    # The bad reward sits in the second chunk: the average over chunks must still reject it.
+    batch = make_batch(8, b=16)
+    batch = batch.replace(reward=batch.reward.at[12].set(jnp.inf))
+    if algo == "sac":
+        cfg = dataclasses.replace(TINY, grad_chunk=8)
+        state = sac.sac_init(jax.random.key(0), cfg, OBS, ACT)
+        new, m = sac.sac_update(jax.random.key(1), state, batch, cfg)
+    else:
+        cfg = dataclasses.replace(TD3TINY, grad_chunk=8)
+        state = td3.td3_init(jax.random.key(0), cfg, OBS, ACT)
+        new, m = td3.td3_update(jax.random.key(1), state, batch, cfg)
+    assert bool(m["skipped"]) and int(new.n_skipped_updates) == 1 and int(new.step) == 0
+    for x, y in zip(jax.tree.leaves(new.critic_params), jax.tree.leaves(state.critic_params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_per_action_temperature_moves_each_alpha_towards_its_own_target():
@@ -548,6 +586,11 @@ def test_td3_chunked_updates_equal_the_one_pass_updates_critic_and_delayed_actor
             np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-5, atol=1e-6)
     assert bool(m2["actor_updated"]) and np.isfinite(float(m2["actor_loss"]))
     assert not np.array_equal(np.asarray(s2.actor_params["out"]["w"]), np.asarray(s.actor_params["out"]["w"]))
+    # not vacuous: the first chunk alone gives another critic update than the whole batch
+    s3, _ = td3.td3_update(jax.random.key(5), s, jax.tree.map(lambda x: x[:8], b), one)
+    s4, _ = td3.td3_update(jax.random.key(5), s, b, one)
+    w3, w4 = (np.asarray(x.critic_params["members"][0]["layers"][1]["w"]) for x in (s3, s4))
+    assert np.max(np.abs(w3 - w4)) > 1e-4
 
 
 def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
@@ -723,7 +766,9 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
 
     rows = bench_sac(batches=(16,), seconds=0.05, repeats=1)
     ours = [r for r in rows if r["impl"] == "gtsjax"]
-    assert [r["matmul_dtype"] for r in ours] == ["float32", "bfloat16"]
+    # both protocols: one update per call, and a scan of 5 in one call
+    assert [(r["matmul_dtype"], r["updates_per_call"]) for r in ours] == [
+        ("float32", 1), ("bfloat16", 1), ("float32", 5), ("bfloat16", 5)]
     assert all(r["batch"] == 16 and r["updates_per_s"] > 0 for r in ours)
     if not any(r["impl"] == "brax" for r in rows):  # brax is not a dependency of the project
         assert not any(k.startswith("ratio") for r in rows for k in r)

@@ -10,6 +10,13 @@ process on the same sizes when brax is importable. Ours runs twice, with float32
 mixed precision (`SACConfig.matmul_dtype = "bfloat16"`); brax's runs in float32, so only the
 float32 row's `ratio_vs_brax` compares like with like, and the mixed row's ratio is named
 `ratio_vs_brax_float32`.
+
+Two protocols, both for every implementation (`updates_per_call`): one update per jitted call (the
+issue's measurement), and a `lax.scan` of several updates in one call, as both trainers run them.
+They differ by what a call costs besides the arithmetic: XLA CPU allocates a program's temporaries
+per call, and a one-pass update at batch 4096 touches ~70-90 MB of fresh pages each time (minor page
+faults), which a scan spreads over its updates; our chunked update (`SACConfig.grad_chunk`) needs
+~2 MB (docs/benchmarks.md, session 13).
 """
 
 from __future__ import annotations
@@ -41,18 +48,28 @@ def _random_batch(key: jax.Array, b: int) -> replay.Transition:
     )
 
 
-def _ours_step(batch_size: int, matmul_dtype: str = "float32"):
-    cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size, matmul_dtype=matmul_dtype)
-    state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
-    batch = _random_batch(jax.random.key(1), batch_size)
-    update = jax.jit(lambda k, s: sac.sac_update(k, s, batch, cfg)[0], donate_argnums=1)
+def _stepper(update, state, key, per_call: int):
+    """(step, carry) for `interleaved_rates`: each step one jitted call of `per_call` updates
+    (update(key, state) -> state; a `lax.scan` when per_call > 1), the state donated."""
+    if per_call == 1:
+        call = jax.jit(update, donate_argnums=1)
+    else:
+        call = jax.jit(lambda k, s: jax.lax.scan(lambda s, kk: (update(kk, s), None), s,
+                                                 jax.random.split(k, per_call))[0], donate_argnums=1)
 
     def step(carry):
         key, s = carry
         key, k = jax.random.split(key)
-        return key, update(k, s)
+        return key, call(k, s)
 
-    return step, (jax.random.key(2), state)
+    return step, (key, state)
+
+
+def _ours_step(batch_size: int, matmul_dtype: str = "float32", per_call: int = 1):
+    cfg = sac.SACConfig(hidden=HIDDEN, batch_size=batch_size, matmul_dtype=matmul_dtype)
+    state = sac.sac_init(jax.random.key(0), cfg, OBS_DIM, ACT_DIM)
+    batch = _random_batch(jax.random.key(1), batch_size)
+    return _stepper(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[0], state, jax.random.key(2), per_call)
 
 
 def _brax_sgd_step(batch_size: int):
@@ -99,44 +116,47 @@ def _brax_sgd_step(batch_size: int):
         tq = jax.tree.map(lambda x, y: x * (1 - tau) + y * tau, s["tq"], qp)
         return dict(pp=pp, pos=pos, qp=qp, qos=qos, tq=tq, la=la, laos=laos)
 
-    return jax.jit(sgd_step, donate_argnums=1), state
+    return sgd_step, state
 
 
-def _brax_step(batch_size: int):
+def _brax_step(batch_size: int, per_call: int = 1):
     update, state = _brax_sgd_step(batch_size)
-
-    def step(carry):
-        key, s = carry
-        key, k = jax.random.split(key)
-        return key, update(k, s)
-
-    return step, (jax.random.PRNGKey(2), state)
+    return _stepper(update, state, jax.random.PRNGKey(2), per_call)
 
 
 def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
-              matmul_dtypes=("float32", "bfloat16")) -> list[dict]:
-    """[{impl, batch, matmul_dtype, updates_per_s}] for our SAC (once per matmul dtype) and, when
-    importable, brax's (float32), on the same sizes, timed in alternating windows. When brax ran,
-    our float32 row carries `ratio_vs_brax` and a mixed-precision row `ratio_vs_brax_float32`."""
+              matmul_dtypes=("float32", "bfloat16"), updates_per_call=(1, 5)) -> list[dict]:
+    """[{impl, batch, matmul_dtype, updates_per_call, updates_per_s}] for our SAC (once per matmul
+    dtype) and, when importable, brax's (float32), on the same sizes, each timed with one update
+    per jitted call and with a scan of several, all of one batch size in alternating windows
+    (updates_per_s counts updates, not calls). When brax ran, our float32 row carries
+    `ratio_vs_brax` and a mixed-precision row `ratio_vs_brax_float32`, against brax's row of the
+    same protocol."""
     out = []
     for b in batches:
-        steps = {f"gtsjax/{d}": _ours_step(b, d) for d in matmul_dtypes}
-        try:
-            # brax's imports of mujoco print "Failed to import warp" lines to stdout, which would
-            # break the JSON that `gtsjax bench sac --json` prints there.
-            with contextlib.redirect_stdout(sys.stderr):
-                steps["brax"] = _brax_step(b)
-        except ImportError:
-            pass
-        rates = interleaved_rates(steps, seconds, repeats)
-        for d in matmul_dtypes:
-            r = rates[f"gtsjax/{d}"]
-            out.append({"impl": "gtsjax", "batch": b, "matmul_dtype": d, "updates_per_s": round(r, 2)})
-            if "brax" in rates:
-                key = "ratio_vs_brax" if d == "float32" else "ratio_vs_brax_float32"
-                out[-1][key] = round(r / rates["brax"], 3)
-        if "brax" in rates:
-            out.append({"impl": "brax", "batch": b, "matmul_dtype": "float32", "updates_per_s": round(rates["brax"], 2)})
+        steps = {}
+        for n in updates_per_call:
+            steps.update({(f"gtsjax/{d}", n): _ours_step(b, d, n) for d in matmul_dtypes})
+            try:
+                # brax's imports of mujoco print "Failed to import warp" lines to stdout, which
+                # would break the JSON that `gtsjax bench sac --json` prints there.
+                with contextlib.redirect_stdout(sys.stderr):
+                    steps[("brax", n)] = _brax_step(b, n)
+            except ImportError:
+                pass
+        rates = {k: v * k[1] for k, v in interleaved_rates(steps, seconds, repeats).items()}
+        for n in updates_per_call:
+            brax = rates.get(("brax", n))
+            for d in matmul_dtypes:
+                r = rates[(f"gtsjax/{d}", n)]
+                out.append({"impl": "gtsjax", "batch": b, "matmul_dtype": d, "updates_per_call": n,
+                            "updates_per_s": round(r, 2)})
+                if brax is not None:
+                    key = "ratio_vs_brax" if d == "float32" else "ratio_vs_brax_float32"
+                    out[-1][key] = round(r / brax, 3)
+            if brax is not None:
+                out.append({"impl": "brax", "batch": b, "matmul_dtype": "float32", "updates_per_call": n,
+                            "updates_per_s": round(brax, 2)})
     return out
 
 
@@ -169,7 +189,8 @@ def main() -> None:
     print(f"replay buffer 1e6 x {OBS_DIM}: {nbytes:,} bytes")
     print(f"replay insert 80 rows into full 1e6 buffer: {bench_replay_insert():.4f} ms")
     for r in bench_sac():
-        print(f"{r['impl']:>7} {r['matmul_dtype']:>8}  batch {r['batch']:>5}  {r['updates_per_s']:8.1f} updates/s")
+        print(f"{r['impl']:>7} {r['matmul_dtype']:>8}  batch {r['batch']:>5}  {r['updates_per_call']} per call  "
+              f"{r['updates_per_s']:8.1f} updates/s")
 
 
 if __name__ == "__main__":

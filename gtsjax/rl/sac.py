@@ -37,7 +37,7 @@ from flax import struct
 
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
-from gtsjax.rl.chunks import GRAD_CHUNK, grad_chunks, mean_value_and_grad
+from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,18 +77,20 @@ class SACConfig:
     matmul_dtype: str = "float32"
     """Products of the update's wide layers: "float32", or "bfloat16" for mixed precision
     (bfloat16 operands, float32 accumulation; `gtsjax.rl.networks.matmul`). Acting is always float32."""
-    grad_chunk: int = GRAD_CHUNK
+    grad_chunk: int | None = None
     """Rows per chunk of the losses and gradients: a larger mini-batch is split into
     `chunks.grad_chunks` equal chunks, run one after another in a `lax.scan`, and their gradients
-    averaged: the same gradient as one pass (to float rounding; the same noise draws), computed with
-    each chunk's activations small enough to stay in the CPU's cache (batch 4096 on the 2-core CPU:
-    1.28-1.40x the updates/s of one pass, docs/benchmarks.md). 0 means one pass at any batch size."""
+    averaged: the same gradient as one pass (to float rounding; the same noise draws), with ~4x
+    smaller temporaries (batch 4096 on the 2-core CPU, one update per call: 1.28-1.40x the
+    updates/s of one pass; in a scan of updates about the same; `gtsjax.rl.chunks`). None: 1,024
+    rows on a CPU backend, one pass on others (`chunks.resolve_grad_chunk`); 0: one pass."""
 
     def __post_init__(self):
         # A list (e.g. from a config.json) means per-action targets too, and must stay hashable.
         if isinstance(self.target_entropy, list):
             object.__setattr__(self, "target_entropy", tuple(self.target_entropy))
         nets.check_matmul_dtype("SACConfig.matmul_dtype", self.matmul_dtype)
+        check_grad_chunk("SACConfig.grad_chunk", self.grad_chunk)
 
 
 @struct.dataclass
@@ -290,8 +292,8 @@ def select_tree(pred: jax.Array, on_true, on_false):
 
 
 def loss_and_grads(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
-    """((critic_loss, actor_loss, alpha_loss), aux, (g_actor, g_critic, g_alpha)) of the batch at
-    the state's parameters, with the noise `sac_noise(key, B, act_dim)`.
+    """(losses, aux, (g_actor, g_critic, g_alpha)) of the batch at the state's parameters, with the
+    noise `sac_noise(key, B, act_dim)`; losses (3,) = [critic_loss, actor_loss, alpha_loss].
 
     With `grad_chunks(B, config.grad_chunk)` = n > 1 the batch is cut into n chunks of consecutive
     rows whose losses and gradients are averaged (`chunks.mean_value_and_grad`, a `lax.scan`):
@@ -310,17 +312,13 @@ def loss_and_grads(key: jax.Array, state: SACState, batch: Transition, config: S
     params = (state.actor_params, state.critic_params, state.log_alpha)
     n = grad_chunks(b, config.grad_chunk)
     (_, (losses, aux)), grads = mean_value_and_grad(total_loss, params, (batch, sac_noise(key, b, act_dim)), n)
-    if n > 1:
-        aux = {**aux, "alpha": jnp.exp(state.log_alpha)}  # the same in every chunk: not an average
-    return losses, aux, grads
+    return losses, {**aux, "alpha": jnp.exp(state.log_alpha)}, grads  # alpha exact, not a mean of chunks
 
 
-def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
-    _check_batch(state, batch, config)
+def _apply_gradients(state: SACState, grads, config: SACConfig) -> SACState:
+    """Adam on actor, critics and (with learn_alpha) log_alpha, the Polyak target update, step + 1."""
     opt_a, opt_c, opt_al = _optimizers(config)
-    losses, aux, (g_actor, g_critic, g_alpha) = loss_and_grads(key, state, batch, config)
-    lc, la, lal = losses[0], losses[1], losses[2]
-
+    g_actor, g_critic, g_alpha = grads
     upd, actor_os = opt_a.update(g_actor, state.actor_opt_state, state.actor_params)
     actor_p = optax.apply_updates(state.actor_params, _decayed(upd, state.step, config))
     upd, critic_os = opt_c.update(g_critic, state.critic_opt_state, state.critic_params)
@@ -331,14 +329,22 @@ def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACC
     else:
         alpha_os, log_alpha = state.alpha_opt_state, state.log_alpha
     target_p = optax.incremental_update(critic_p, state.target_critic_params, config.tau)
-
-    new = state.replace(
+    return state.replace(
         actor_params=actor_p, critic_params=critic_p, target_critic_params=target_p,
         actor_opt_state=actor_os, critic_opt_state=critic_os, log_alpha=log_alpha,
         alpha_opt_state=alpha_os, step=state.step + 1,
     )
-    ok = finite_step(losses, (g_actor, g_critic, g_alpha))
-    out = select_tree(ok, new, state)
+
+
+def _sac_update(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
+    _check_batch(state, batch, config)
+    losses, aux, grads = loss_and_grads(key, state, batch, config)
+    lc, la, lal = losses
+    ok = finite_step(losses, grads)
+    # The optimiser step inside the branch, not both trees computed and one selected: the kept
+    # state is then the input itself, where selecting made XLA copy every leaf (127 copy kernels
+    # at batch 256, 48 after; 12-14 % faster at batch 256 in two of three paired runs).
+    out = jax.lax.cond(ok, functools.partial(_apply_gradients, config=config), lambda s, g: s, state, grads)
     out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     metrics = {"critic_loss": lc, "actor_loss": la, "alpha_loss": lal, "skipped": ~ok, **aux}
     return out, metrics

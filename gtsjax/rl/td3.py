@@ -19,7 +19,7 @@ from flax import struct
 
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
-from gtsjax.rl.chunks import GRAD_CHUNK, grad_chunks, mean_value_and_grad
+from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 from gtsjax.rl.sac import finite_step, select_tree
 
 
@@ -52,13 +52,14 @@ class TD3Config:
     matmul_dtype: str = "float32"
     """Products of the update's wide layers: "float32" or "bfloat16" (mixed precision, as
     `SACConfig.matmul_dtype`). Acting is always float32."""
-    grad_chunk: int = GRAD_CHUNK
+    grad_chunk: int | None = None
     """Rows per chunk of the critic's and the actor's losses and gradients (as
     `SACConfig.grad_chunk`: a larger batch in equal chunks in a `lax.scan`, gradients averaged;
-    0: one pass)."""
+    None: 1,024 rows on a CPU backend, one pass on others; 0: one pass)."""
 
     def __post_init__(self):
         nets.check_matmul_dtype("TD3Config.matmul_dtype", self.matmul_dtype)
+        check_grad_chunk("TD3Config.grad_chunk", self.grad_chunk)
 
 
 @struct.dataclass
@@ -111,7 +112,9 @@ def critic_target(key, target_actor_params, target_critic_params, batch: Transit
 def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3Config):
     opt = optax.adam(config.lr)
     b, act_dim = batch.action.shape
-    n = grad_chunks(b, config.grad_chunk)  # both losses in chunks of rows (`chunks`)
+    n = grad_chunks(b, config.grad_chunk)
+    # The smoothing noise of the whole batch, drawn as `target_action(key, ...)` would: a chunk
+    # takes its rows' draws, so chunked and one-pass updates see the same targets.
     z = jax.random.normal(key, (b, act_dim), jnp.float32)
 
     def critic_loss(cp, rows):
