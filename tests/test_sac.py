@@ -292,15 +292,18 @@ def test_sac_losses_gradients_equal_the_unshared_textbook_losses():
 @pytest.mark.parametrize("batch_size, grad_chunk, n_chunks", [
     (4096, 1024, 4), (3000, 1024, 3), (2048, 1000, 4), (1024, 1024, 1), (1000, 1024, 1), (4096, 0, 1),
     (1025, 1024, 1),  # 1025 = 5^2 x 41: no split into 2-4 equal chunks, so one pass
-    (4096, None, 4),  # the default on a CPU backend (the tests run on one): 1,024 rows
 ])
 def test_grad_chunks_are_the_fewest_equal_chunks_of_at_most_grad_chunk_rows(batch_size, grad_chunk, n_chunks):
     assert chunks.grad_chunks(batch_size, grad_chunk) == n_chunks
 
 
-def test_grad_chunk_default_is_1024_rows_on_cpu_and_bad_values_are_rejected_by_name():
-    assert jax.default_backend() == "cpu" and chunks.resolve_grad_chunk(None) == 1024
+def test_grad_chunk_default_is_1024_rows_on_cpu_one_pass_elsewhere_and_bad_values_are_rejected(monkeypatch):
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert chunks.resolve_grad_chunk(None) == 1024 and chunks.grad_chunks(4096, None) == 4
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert chunks.resolve_grad_chunk(None) == 0 and chunks.grad_chunks(4096, None) == 1
     assert chunks.resolve_grad_chunk(0) == 0 and chunks.resolve_grad_chunk(512) == 512
+    sac.SACConfig(grad_chunk=np.int64(512))  # any integer type
     for cls, name in [(sac.SACConfig, "SACConfig.grad_chunk"), (td3.TD3Config, "TD3Config.grad_chunk")]:
         for bad in (-1, 2.5, True):
             with pytest.raises(ValueError, match=name):
@@ -335,7 +338,11 @@ def test_chunked_losses_and_gradients_equal_the_one_pass_ones(config):
     # not vacuous: the losses differ between chunks (a chunk's own value is not the mean)
     first = f(key, state, jax.tree.map(lambda x: x[:4], batch), config=dataclasses.replace(config, grad_chunk=0))
     assert abs(float(first[0][0]) - float(one[0][0])) > 1e-3
-    # and the default (key -> noise) is the noise sac_losses draws from the same key
+    # and the noise is the draws of the key as before chunks existed: normal(k, (B, act_dim)) for
+    # each of split(key) = (k_next, k_pi), as actor_sample(k, ...) draws them
+    k_next, k_pi = jax.random.split(key)
+    for k, eps in zip((k_next, k_pi), sac.sac_noise(key, 12, ACT)):
+        np.testing.assert_array_equal(np.asarray(eps), np.asarray(jax.random.normal(k, (12, ACT))))
     lc, la, lal, _ = sac_losses(key, state.actor_params, state.critic_params, state.target_critic_params,
                                 state.log_alpha, batch, config=config)
     np.testing.assert_allclose(np.asarray(one[0]), np.asarray([lc, la, lal]), rtol=1e-6)  # compiled apart
@@ -365,7 +372,8 @@ def test_chunked_update_with_a_non_finite_row_in_a_later_chunk_is_skipped(algo):
         state = td3.td3_init(jax.random.key(0), cfg, OBS, ACT)
         new, m = td3.td3_update(jax.random.key(1), state, batch, cfg)
     assert bool(m["skipped"]) and int(new.n_skipped_updates) == 1 and int(new.step) == 0
-    for x, y in zip(jax.tree.leaves(new.critic_params), jax.tree.leaves(state.critic_params)):
+    kept = new.replace(n_skipped_updates=state.n_skipped_updates)
+    for x, y in zip(jax.tree.leaves(kept), jax.tree.leaves(state)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
@@ -774,6 +782,15 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
         assert not any(k.startswith("ratio") for r in rows for k in r)
     else:  # the mixed row's ratio says that it is against brax's float32
         assert "ratio_vs_brax" in ours[0] and "ratio_vs_brax_float32" in ours[1]
+
+
+def test_bench_stepper_runs_per_call_updates_in_one_call():
+    from gtsjax.rl.bench import _ours_step
+
+    step, carry = _ours_step(16, "float32", per_call=5)
+    for _ in range(2):
+        carry = step(carry)
+    assert int(carry[1].step) == 10  # 2 calls x 5 updates (bench_sac multiplies calls/s by 5)
 
 
 def _dot_operand_types(hlo: str) -> list[tuple[str, ...]]:

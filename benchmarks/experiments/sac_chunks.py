@@ -14,6 +14,8 @@ Prints one JSON object:
   page_faults: minor page faults (and ms) per update over 20 one-update calls at batch 4096, one
               pass, chunked and brax: the per-call cost the chunks avoid.
 Each group is timed in alternating windows in this process (`gtsjax.bench.interleaved_rates`).
+Not in it (ad-hoc runs, docs/benchmarks.md says which): the scan-of-updates protocol (that is in
+`gtsjax bench sac`), the jemalloc check and the `paper` preset's training-loop timings.
 """
 
 import contextlib
@@ -32,26 +34,18 @@ from gtsjax.rl import bench, sac, td3
 SECONDS, REPEATS = 3.0, 5
 
 
-def stepper(update, state):
-    def step(carry):
-        key, s = carry
-        key, k = jax.random.split(key)
-        return key, update(k, s)
-    return step, (jax.random.key(2), state)
-
-
 def sac_step(b, grad_chunk, matmul_dtype="float32"):
     cfg = sac.SACConfig(batch_size=b, grad_chunk=grad_chunk, matmul_dtype=matmul_dtype)
     batch = bench._random_batch(jax.random.key(1), b)
-    update = jax.jit(lambda k, s: sac.sac_update(k, s, batch, cfg)[0], donate_argnums=1)
-    return stepper(update, sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM))
+    state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
+    return bench._stepper(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[0], state, jax.random.key(2), 1)
 
 
 def td3_step(b, grad_chunk):
     cfg = td3.TD3Config(batch_size=b, grad_chunk=grad_chunk)
     batch = bench._random_batch(jax.random.key(1), b)
-    update = jax.jit(lambda k, s: td3.td3_update(k, s, batch, cfg)[0], donate_argnums=1)
-    return stepper(update, td3.td3_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM))
+    state = td3.td3_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
+    return bench._stepper(lambda k, s: td3.td3_update_unjitted(k, s, batch, cfg)[0], state, jax.random.key(2), 1)
 
 
 def rounded(rates):

@@ -13,6 +13,7 @@ temporaries are live at once.
 
 from __future__ import annotations
 
+import numbers
 from typing import Callable
 
 import jax
@@ -26,15 +27,18 @@ GRAD_CHUNK = 1024
 
 
 def check_grad_chunk(owner: str, value) -> None:
-    """ValueError naming `owner` unless value is None (the backend's default) or an int >= 0."""
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+    """ValueError naming `owner` unless value is None (the backend's default) or an integer >= 0."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0):
         raise ValueError(f"{owner} must be None (the default: {GRAD_CHUNK} rows on a CPU, one pass "
                          f"elsewhere) or an int >= 0 (0: one pass), got {value!r}")
 
 
 def resolve_grad_chunk(grad_chunk: int | None) -> int:
     """The rows per chunk to use: `grad_chunk`, or for None `GRAD_CHUNK` on a CPU backend and 0
-    (one pass) on any other (`jax.default_backend()` at trace time)."""
+    (one pass) on any other. The backend is `jax.default_backend()` when the update is traced,
+    not the device it runs on (under `jax.default_device(cpu)` on a GPU host it is one pass), and
+    a run resumed on another backend may chunk differently: either changes speed and float
+    rounding only, never the gradient."""
     if grad_chunk is None:
         return GRAD_CHUNK if jax.default_backend() == "cpu" else 0
     return grad_chunk
