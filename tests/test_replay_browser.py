@@ -133,10 +133,18 @@ def test_live_page_draws_plays_and_scrubs(log, browser):
         page.get_by_role("button", name="Play").click()
         assert _poll(lambda: (_time_shown(page) or 0.0) >= 0.5), "play did not advance the time"
         page.get_by_role("button", name="Pause").click()
-        time.sleep(1.0)
+
+        def stopped():
+            a = _time_shown(page)
+            time.sleep(1.0)
+            return a is not None and _time_shown(page) == a
+
+        # Polled, not one fixed wait: on a loaded CI machine the pause reached the player more
+        # than a second after the click once (2.1 s, then 2.2 s one second later).
+        assert _poll(stopped, timeout=30.0), "pause did not stop the time"
         a = _time_shown(page)
         time.sleep(1.0)
-        assert _time_shown(page) == a, "pause did not stop the time"
+        assert _time_shown(page) == a, "the time moved again after the pause had stopped it"
 
         # The time slider: the End key moves it to the last step, the time follows.
         slider = page.get_by_role("slider").first
