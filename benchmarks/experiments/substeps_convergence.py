@@ -28,26 +28,25 @@ def lateral_modes_summary(dt: float) -> dict:
     return {"max_spectral_radius": max(r["spectral_radius"] for r in rows), "per_speed": rows}
 
 
-def first_lap_profile(out: dict, length: float, grid: np.ndarray):
+def first_lap_profile(out: dict, grid: np.ndarray):
     tr = out["trace"]
-    laps = tr["laps"][:, 0]
-    on = np.flatnonzero(laps == 1)  # steps of the first flying lap
-    s = tr["s"][on, 0] if tr["s"].ndim == 2 else tr["s"][on]
+    on = np.flatnonzero(tr["laps"][:, 0] == 1)  # steps of the first flying lap
+
+    def car0(a):
+        return a[on, 0] if a.ndim == 2 else a[on]
+
+    s = car0(tr["s"])
     order = np.argsort(s)
-    d = (tr["d"][on, 0] if tr["d"].ndim == 2 else tr["d"][on])[order]
-    v = (tr["speed"][on, 0] if tr["speed"].ndim == 2 else tr["speed"][on])[order]
-    s = s[order]
-    return np.interp(grid, s, d), np.interp(grid, s, v)
+    return np.interp(grid, s[order], car0(tr["d"])[order]), np.interp(grid, s[order], car0(tr["speed"])[order])
 
 
 def main(subs):
     track = get_track("expressway")
-    length = float(track.length)
-    grid = np.linspace(20.0, length - 20.0, 2000)
+    grid = np.linspace(20.0, float(track.length) - 20.0, 2000)
     out, ref = {}, None
     for sub in subs:
         r = drive_laps(track, default_driver_params(track), laps=3, trace=True, substeps=sub)
-        d, v = first_lap_profile(r, length, grid)
+        d, v = first_lap_profile(r, grid)
         row = {"ai": r["cars"][0], "figures": published_figures(dt=DT / sub),
                "lateral_modes": lateral_modes_summary(DT / sub)}
         if ref is None:

@@ -437,7 +437,6 @@ def resimulate(log, policy_dir=None) -> list[dict]:
     """Re-run every episode of a log from its metadata alone. Returns per episode the same
     (cars, ego, lidar) arrays the log holds, freshly simulated."""
     from gtsjax.env import Env
-    from gtsjax.env.world import wall_window_for
 
     meta = log.metadata
     run = meta["gtsjax.run"]
@@ -445,11 +444,11 @@ def resimulate(log, policy_dir=None) -> list[dict]:
         raise io_.LogReadError(f"{log.path}: unsupported log format {run.get('format')!r}")
     track = track_from_meta(meta["gtsjax.track"])
     envc = run["env"]
-    # Logs written before wall_window existed: the window Env.for_track gave their track.
-    wall_window = envc.get("wall_window", wall_window_for(float(track.ds), envc["substeps"]))
+    # Logs written before wall_window existed: None, so the Env derives the window from the
+    # track's spacing and the substeps, as Env.for_track did for them.
     env = Env(n_sims=envc["n_sims"], n_egos=envc["n_egos"], n_opponents=envc["n_opponents"],
-              substeps=envc["substeps"], lidar_window=envc["lidar_window"], wall_window=wall_window,
-              point_spacing=float(track.ds),
+              substeps=envc["substeps"], lidar_window=envc["lidar_window"],
+              wall_window=envc.get("wall_window"), point_spacing=float(track.ds),
               driver=_import(run["opponent_driver"]))
     params = params_from_meta(meta, env, track)
     ego = _ego_from_identity(run["ego_driver"], policy_dir)
