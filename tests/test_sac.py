@@ -611,6 +611,35 @@ def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
     assert int(ok.step) == 1 and int(ok.n_skipped_updates) == 0
 
 
+
+def _assert_same_state_but_skip_count(new, old, n_skipped):
+    assert int(new.n_skipped_updates) == n_skipped
+    for x, y in zip(jax.tree.leaves(new.replace(n_skipped_updates=old.n_skipped_updates)), jax.tree.leaves(old)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_td3_skipped_update_keeps_the_whole_state_critic_or_delayed_actor_at_fault():
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    b = make_batch(2)
+    # the critic's loss is not finite (a non-delayed step): nothing changes, not even the critics
+    kept, m = td3.td3_update(jax.random.key(1), s, b.replace(reward=b.reward.at[0].set(jnp.nan)), TD3TINY)
+    assert bool(m["skipped"]) and not bool(m["actor_updated"])
+    _assert_same_state_but_skip_count(kept, s, 1)
+    # the delayed actor's gradient is not finite (an inf actor weight; the critic target reads the
+    # target actor, so the critic's own step is finite): its critic step is dropped with it
+    s1, _ = td3.td3_update(jax.random.key(1), s, b, TD3TINY)
+    w = s1.actor_params["out"]["w"]
+    bad = s1.replace(actor_params={**s1.actor_params, "out": {**s1.actor_params["out"], "w": w.at[0, 0].set(jnp.inf)}})
+    kept, m = td3.td3_update(jax.random.key(2), bad, b, TD3TINY)
+    assert bool(m["actor_updated"]) and bool(m["skipped"]) and np.isfinite(float(m["critic_loss"]))
+    _assert_same_state_but_skip_count(kept, bad, 1)
+    # the same step from the finite state is applied: critics, actor and both targets move
+    s2, m = td3.td3_update(jax.random.key(2), s1, b, TD3TINY)
+    assert not bool(m["skipped"]) and int(s2.step) == 2
+    for part in ("critic_params", "actor_params", "target_actor_params", "target_critic_params"):
+        assert not np.array_equal(*(np.asarray(jax.tree.leaves(getattr(x, part))[0]) for x in (s1, s2))), part
+
+
 # ------------------------------------------------------------------------------- mixed precision
 
 

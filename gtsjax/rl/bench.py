@@ -48,14 +48,16 @@ def _random_batch(key: jax.Array, b: int) -> replay.Transition:
     )
 
 
-def _stepper(update, state, key, per_call: int):
+def _stepper(update, state, key, per_call: int, compiler_options: dict | None = None):
     """(step, carry) for `interleaved_rates`: each step one jitted call of `per_call` updates
-    (update(key, state) -> state; a `lax.scan` when per_call > 1), the state donated."""
+    (update(key, state) -> state; a `lax.scan` when per_call > 1), the state donated.
+    compiler_options: XLA options for this program alone (`jax.jit(compiler_options=)`)."""
     if per_call == 1:
-        call = jax.jit(update, donate_argnums=1)
+        call = jax.jit(update, donate_argnums=1, compiler_options=compiler_options)
     else:
         call = jax.jit(lambda k, s: jax.lax.scan(lambda s, kk: (update(kk, s), None), s,
-                                                 jax.random.split(k, per_call))[0], donate_argnums=1)
+                                                 jax.random.split(k, per_call))[0], donate_argnums=1,
+                       compiler_options=compiler_options)
 
     def step(carry):
         key, s = carry

@@ -285,12 +285,6 @@ def finite_step(losses: jax.Array, grads) -> jax.Array:
     return jnp.all(jnp.isfinite(losses)) & jnp.isfinite(sq)
 
 
-def select_tree(pred: jax.Array, on_true, on_false):
-    """`on_true` if pred else `on_false` (trees of one structure). A lax.cond of two already computed
-    trees: same cost as a leafwise jnp.where at run time, and compiles about 2x faster on CPU."""
-    return jax.lax.cond(pred, lambda: on_true, lambda: on_false)
-
-
 def loss_and_grads(key: jax.Array, state: SACState, batch: Transition, config: SACConfig):
     """(losses, aux, (g_actor, g_critic, g_alpha)) of the batch at the state's parameters, with the
     noise `sac_noise(key, B, act_dim)`; losses (3,) = [critic_loss, actor_loss, alpha_loss].

@@ -20,7 +20,7 @@ from flax import struct
 from gtsjax.replay.buffer import Transition
 from gtsjax.rl import networks as nets
 from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
-from gtsjax.rl.sac import finite_step, select_tree
+from gtsjax.rl.sac import finite_step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,33 +124,44 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
         return jnp.sum(jnp.mean(0.5 * (q - y[None]) ** 2, axis=-1)), jnp.mean(q)
 
     (lc, q_mean), g = mean_value_and_grad(critic_loss, state.critic_params, (batch, z), n)
+    # The critics' Adam step comes before the guard: the delayed actor's gradient is taken at the
+    # updated critics, and the guard needs that gradient.
     upd, critic_os = opt.update(g, state.critic_opt_state, state.critic_params)
     critic_p = optax.apply_updates(state.critic_params, upd)
-
-    def actor_step(_):
-        def actor_loss(ap, obs):
-            a = nets.det_actor_apply(ap, obs, config.matmul_dtype)
-            return -jnp.mean(nets.critic_apply(critic_p, obs, a, config.matmul_dtype)[0]), ()  # Q1 only, as in TD3
-
-        (la, _), ga = mean_value_and_grad(actor_loss, state.actor_params, batch.obs, n)
-        u, aos = opt.update(ga, state.actor_opt_state, state.actor_params)
-        ap = optax.apply_updates(state.actor_params, u)
-        tap = optax.incremental_update(ap, state.target_actor_params, config.tau)
-        tcp = optax.incremental_update(critic_p, state.target_critic_params, config.tau)
-        return ap, aos, tap, tcp, la, finite_step(la, ga)
-
-    def no_actor_step(_):
-        return (state.actor_params, state.actor_opt_state, state.target_actor_params,
-                state.target_critic_params, jnp.float32(jnp.nan), jnp.bool_(True))
-
     delayed = (state.step + 1) % config.policy_delay == 0
-    ap, aos, tap, tcp, la, actor_ok = jax.lax.cond(delayed, actor_step, no_actor_step, None)
-    new = state.replace(actor_params=ap, target_actor_params=tap, critic_params=critic_p,
-                        target_critic_params=tcp, actor_opt_state=aos, critic_opt_state=critic_os,
-                        step=state.step + 1)
+
+    def actor_loss(ap, obs):
+        a = nets.det_actor_apply(ap, obs, config.matmul_dtype)
+        return -jnp.mean(nets.critic_apply(critic_p, obs, a, config.matmul_dtype)[0]), ()  # Q1 only, as in TD3
+
+    def actor_grads(_):
+        (la, _), ga = mean_value_and_grad(actor_loss, state.actor_params, batch.obs, n)
+        return la, ga
+
+    def no_actor_grads(_):
+        return jnp.float32(jnp.nan), jax.tree.map(jnp.zeros_like, state.actor_params)
+
+    la, ga = jax.lax.cond(delayed, actor_grads, no_actor_grads, None)
     # The same one-reduction guard as SAC (`finite_step`): finite losses and squared gradients.
-    ok = finite_step(lc, g) & actor_ok
-    out = select_tree(ok, new, state).replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
+    ok = finite_step(lc, g) & (~delayed | finite_step(la, ga))
+
+    def apply(st):
+        new = st.replace(critic_params=critic_p, critic_opt_state=critic_os, step=st.step + 1)
+
+        def actor_step(st):
+            u, aos = opt.update(ga, st.actor_opt_state, st.actor_params)
+            ap = optax.apply_updates(st.actor_params, u)
+            return st.replace(actor_params=ap, actor_opt_state=aos,
+                              target_actor_params=optax.incremental_update(ap, st.target_actor_params, config.tau),
+                              target_critic_params=optax.incremental_update(critic_p, st.target_critic_params,
+                                                                            config.tau))
+
+        return jax.lax.cond(delayed, actor_step, lambda st: st, new)
+
+    # The updates inside the branch, not both states built and one selected: the kept state is
+    # then the input itself, as in SAC's guard (at batch 256 XLA copied 129 leaves, now 57).
+    out = jax.lax.cond(ok, apply, lambda st: st, state)
+    out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     return out, {"critic_loss": lc, "actor_loss": la, "q_mean": q_mean, "skipped": ~ok, "actor_updated": delayed}
 
 
