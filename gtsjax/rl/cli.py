@@ -45,7 +45,7 @@ def register(sub):
     t.add_argument("--matmul-dtype", choices=["float32", "bfloat16"], default=None,
                    help="products of the learner's wide layers in its updates (default: the preset's, "
                         "float32); bfloat16: mixed precision, float32 accumulation and parameters, "
-                        "faster on CPUs with AMX/AVX512-BF16; --resume needs the same value")
+                        "faster on CPUs with AMX/AVX512-BF16 (slower without); --resume needs the same value")
     t.add_argument("--substeps", type=int, default=None, metavar="N",
                    help="physics substeps per 0.1 s step (default: the env's, 5); runs saved before "
                         "the option existed ran 10, so --resume of one needs --substeps 10")
