@@ -81,7 +81,8 @@ def browser():
 def _pixels(page) -> np.ndarray:
     from PIL import Image
 
-    png = page.screenshot(clip=SCENE_CLIP)
+    # 2 minutes, not playwright's 30 s: software WebGL beside two busy test workers once took longer.
+    png = page.screenshot(clip=SCENE_CLIP, timeout=120_000)
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
 
 
@@ -133,18 +134,15 @@ def test_live_page_draws_plays_and_scrubs(log, browser):
         page.get_by_role("button", name="Play").click()
         assert _poll(lambda: (_time_shown(page) or 0.0) >= 0.5), "play did not advance the time"
         page.get_by_role("button", name="Pause").click()
-
-        def stopped():
-            a = _time_shown(page)
-            time.sleep(1.0)
-            return a is not None and _time_shown(page) == a
-
-        # Polled, not one fixed wait: on a loaded CI machine the pause reached the player more
-        # than a second after the click once (2.1 s, then 2.2 s one second later).
-        assert _poll(stopped, timeout=30.0), "pause did not stop the time"
-        a = _time_shown(page)
+        # The player stops, then the page shows the step it stopped at and stays there. Not "the
+        # shown time held still for a second": on a loaded CI machine the page's updates stalled
+        # for over a second and then showed the last steps played (3.4 s, then 3.5 s).
+        assert _poll(lambda: not rep.playing, timeout=30.0), "pause did not stop the player"
+        t_paused = float(f"{float(log.episodes[0].t[rep.k]):.1f}")  # as the panel writes it
+        assert _poll(lambda: _time_shown(page) == t_paused, timeout=30.0), \
+            f"the page did not show the paused time {t_paused} (shows {_time_shown(page)})"
         time.sleep(1.0)
-        assert _time_shown(page) == a, "the time moved again after the pause had stopped it"
+        assert _time_shown(page) == t_paused, "the time moved after the pause"
 
         # The time slider: the End key moves it to the last step, the time follows.
         slider = page.get_by_role("slider").first

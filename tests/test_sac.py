@@ -611,11 +611,11 @@ def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
     assert int(ok.step) == 1 and int(ok.n_skipped_updates) == 0
 
 
-
 def _assert_same_state_but_skip_count(new, old, n_skipped):
     assert int(new.n_skipped_updates) == n_skipped
-    for x, y in zip(jax.tree.leaves(new.replace(n_skipped_updates=old.n_skipped_updates)), jax.tree.leaves(old)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    new = new.replace(n_skipped_updates=old.n_skipped_updates)
+    assert jax.tree.structure(new) == jax.tree.structure(old)
+    jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), new, old)
 
 
 def test_td3_skipped_update_keeps_the_whole_state_critic_or_delayed_actor_at_fault():
@@ -633,6 +633,10 @@ def test_td3_skipped_update_keeps_the_whole_state_critic_or_delayed_actor_at_fau
     kept, m = td3.td3_update(jax.random.key(2), bad, b, TD3TINY)
     assert bool(m["actor_updated"]) and bool(m["skipped"]) and np.isfinite(float(m["critic_loss"]))
     _assert_same_state_but_skip_count(kept, bad, 1)
+    # the critic's loss is not finite on a delayed step: the actor step and both Polyak updates go too
+    kept, m = td3.td3_update(jax.random.key(2), s1, b.replace(reward=b.reward.at[1].set(jnp.inf)), TD3TINY)
+    assert bool(m["actor_updated"]) and bool(m["skipped"])
+    _assert_same_state_but_skip_count(kept, s1, 1)
     # the same step from the finite state is applied: critics, actor and both targets move
     s2, m = td3.td3_update(jax.random.key(2), s1, b, TD3TINY)
     assert not bool(m["skipped"]) and int(s2.step) == 2

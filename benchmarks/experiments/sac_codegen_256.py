@@ -88,15 +88,16 @@ def ours(patch=None, opts=None):
     batch = bench._random_batch(jax.random.key(1), B)
     state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
     with patched(patch or {}):
-        f = jax.jit(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg), donate_argnums=1,
+        # timed: the state alone, as `gtsjax bench sac` jits it; checked: the metrics too
+        f = jax.jit(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[0], donate_argnums=1,
                     compiler_options=opts).lower(jax.random.key(2), state).compile()
+        losses = jax.jit(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[1], compiler_options=opts)(
+            jax.random.key(5), state)
 
     def step(carry):
         key, s = carry
         key, k = jax.random.split(key)
-        return key, f(k, s)[0]
-
-    losses = f(jax.random.key(5), sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM))[1]
+        return key, f(k, s)
     return (step, (jax.random.key(2), state)), [float(losses[k]) for k in ("critic_loss", "actor_loss", "alpha_loss")]
 
 

@@ -9,6 +9,7 @@ alternating windows), their ratio, and the copy kernels in each compiled update.
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -25,14 +26,21 @@ SELECT = ("def select_tree(pred, on_true, on_false):\n"
 
 def old_td3(rev: str):
     src = subprocess.run(["git", "show", f"{rev}:gtsjax/rl/td3.py"], check=True, capture_output=True, text=True).stdout
-    src = src.replace("from gtsjax.rl.sac import finite_step, select_tree", "from gtsjax.rl.sac import finite_step\n" + SELECT)
+    old_import = "from gtsjax.rl.sac import finite_step, select_tree"
+    if old_import in src:  # revisions before the guard moved into the branch
+        src = src.replace(old_import, "from gtsjax.rl.sac import finite_step\n" + SELECT)
+    # a revision whose guard selects must now define the helper here (its import line changed?)
+    assert "select_tree(ok" not in src or SELECT in src, f"td3.py at {rev}: select_tree used but not defined"
     path = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
     path.write(src)
     path.close()
-    spec = importlib.util.spec_from_file_location("td3_old", path.name)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["td3_old"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
+    try:
+        spec = importlib.util.spec_from_file_location("td3_old", path.name)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["td3_old"] = mod  # dataclasses look their module up
+        spec.loader.exec_module(mod)
+    finally:
+        os.unlink(path.name)
     return mod
 
 

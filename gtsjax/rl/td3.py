@@ -159,7 +159,7 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
         return jax.lax.cond(delayed, actor_step, lambda st: st, new)
 
     # The updates inside the branch, not both states built and one selected: the kept state is
-    # then the input itself, as in SAC's guard (at batch 256 XLA copied 129 leaves, now 57).
+    # then the input itself, as in SAC's guard (at batch 256: 129 copy ops in the compiled HLO, now 57).
     out = jax.lax.cond(ok, apply, lambda st: st, state)
     out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     return out, {"critic_loss": lc, "actor_loss": la, "q_mean": q_mean, "skipped": ~ok, "actor_updated": delayed}

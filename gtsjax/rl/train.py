@@ -117,7 +117,7 @@ class TrainConfig:
     matmul_dtype: str = "float32"
     """Products of the learner's wide layers in its updates: "float32", or "bfloat16" for mixed
     precision (bfloat16 operands; float32 accumulation, parameters and optimiser; faster on CPUs
-    with AMX or AVX512-BF16, slower on those without, docs/benchmarks.md). Acting and evaluation
+    with AMX or AVX512-BF16, slower at batch 256 on one without, docs/benchmarks.md). Acting and evaluation
     stay float32."""
     norm_steps: int = 100
     """World steps of AI-driven (noisy) rollouts whose states fit the observation z-score."""
