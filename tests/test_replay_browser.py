@@ -21,6 +21,8 @@ FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsa
          "--disable-gpu-sandbox"]
 VIEW = {"width": 900, "height": 560}  # small: WebGL renders in software
 SCENE_CLIP = {"x": 0, "y": 150, "width": 540, "height": 400}  # left of the GUI panel, below the toast
+# The page holds a zero-size canvas too; plain "canvas" waited on it when it came first (CI).
+VISIBLE_CANVAS = "canvas:visible"
 
 pytest.importorskip("playwright.sync_api", reason="playwright not installed (pip install -e '.[test]')")
 if not Path(CHROMIUM).exists():
@@ -111,7 +113,7 @@ def test_live_page_draws_plays_and_scrubs(log, browser):
     try:
         page = browser.new_page(viewport=VIEW)
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        page.wait_for_selector("canvas", timeout=60_000)
+        page.wait_for_selector(VISIBLE_CANVAS, timeout=120_000)
         page.get_by_role("button", name="Play").wait_for(timeout=60_000)
         assert _poll(lambda: _time_shown(page) == 0.0)
 
@@ -170,7 +172,7 @@ def test_exported_html_plays_without_a_server(log, browser, tmp_path):
     msgs = []
     page.on("console", lambda m: msgs.append(m.text))
     page.goto(out.as_uri())
-    page.wait_for_selector("canvas", timeout=60_000)
+    page.wait_for_selector(VISIBLE_CANVAS, timeout=120_000)
     assert _poll(lambda: any("Embedded data loaded" in m for m in msgs)), msgs
     blank = np.full((SCENE_CLIP["height"], SCENE_CLIP["width"], 3), 255, np.int16)
     assert _poll(lambda: int((np.abs(_pixels(page) - blank).sum(-1) > 60).sum()) > 400), \
