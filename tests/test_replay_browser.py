@@ -140,7 +140,9 @@ def test_live_page_draws_plays_and_scrubs(log, browser):
         # shown time held still for a second": on a loaded CI machine the page's updates stalled
         # for over a second and then showed the last steps played (3.4 s, then 3.5 s).
         assert _poll(lambda: not rep.playing, timeout=30.0), "pause did not stop the player"
-        t_paused = float(f"{float(log.episodes[0].t[rep.k]):.1f}")  # as the panel writes it
+        # stopped by the pause, not by reaching the last step (which stops it too)
+        assert rep.k < rep.ep.n_steps - 1, "the replay reached its end before the pause"
+        t_paused = float(f"{float(rep.ep.t[rep.k]):.1f}")  # as the panel writes it
         assert _poll(lambda: _time_shown(page) == t_paused, timeout=30.0), \
             f"the page did not show the paused time {t_paused} (shows {_time_shown(page)})"
         time.sleep(1.0)

@@ -8,7 +8,7 @@ Prints one JSON object of updates/s (one update per jitted call, alternating win
   ours_ynn_off, brax_ynn_off: that program alone compiled with
       `--xla_cpu_experimental_ynn_fusion_type=` (no YNNPACK dot fusions, so XLA CPU runs every
       product with its Eigen kernels; an isolated chain of 256 x 256 x 256 products ran 1.6-1.8x
-      faster so on this host), passed as `jax.jit(compiler_options=)`, not process-wide;
+      faster on this host, ad-hoc), passed as `jax.jit(compiler_options=)`, not process-wide;
   ours_feature_major:         the networks' activations kept as (features, B) between one
       transpose of the input and one of the output (products `w^T h`, which XLA CPU also sends
       to Eigen; the losses are unchanged, checked below).

@@ -1,15 +1,18 @@
-"""How much parallel work the compiled SAC update offers two threads (docs/benchmarks.md, session 14).
+"""How much parallel work the compiled SAC update's data dependencies allow (docs/benchmarks.md, session 14).
 
     python benchmarks/experiments/sac_critical_path.py 256 ours
     PYTHONPATH=<brax site> MUJOCO_GL=disable python benchmarks/experiments/sac_critical_path.py 256 brax
 
-Profiles 30 one-update calls (`jax.profiler`, perfetto JSON), takes each kernel's median time,
-and walks the entry computation of the compiled update in program order: a node finishes at its
-latest operand's finish plus its own time (a `conditional`, the non-finite guard, is charged the
-time of every kernel not in the entry computation, i.e. those of its branch). Prints the summed
-kernel time, the longest dependency chain (critical path), their ratio (the parallelism the DAG
-offers), and the chain's kernels over 50 us. Kernel times under the profiler are inflated;
-compare ratios. With 2 threads the update cannot beat max(path, sum / 2).
+Profiles 30 one-update calls (`jax.profiler`, perfetto JSON; the keys are split before the
+trace, so only the update's kernels run in it), takes the median time of each kernel named after
+an instruction of the compiled module, and walks the entry computation in program order: a node
+finishes at its latest operand's finish plus its own time; a `conditional` (the non-finite guard)
+is charged the time of every kernel of the module outside the entry computation, as one serial
+block (conservative). Prints the summed kernel time, the longest chain of HLO data dependencies
+(critical path), their ratio, and the chain's kernels over 50 us. This is the HLO's data-
+dependency graph: XLA CPU also orders kernels that share a buffer, so its ratio is an upper
+bound on the parallelism the runtime can use. Kernel times under the profiler are inflated;
+compare ratios.
 """
 
 import collections
@@ -26,8 +29,6 @@ import jax
 
 from gtsjax.rl import bench, sac
 
-KERNEL = re.compile(r"^(loop_|input_|wrapped_|ynn_|dot|copy|add|reduce|slice|multiply|fusion|compare|and|"
-                    r"exponential|concatenate|custom|select|broadcast|transpose|bitcast)")
 N = 30
 
 
@@ -42,43 +43,60 @@ def update_and_state(b: int, impl: str):
     return update, state, jax.random.PRNGKey(2)
 
 
-def entry_nodes(hlo: str) -> dict:
-    """{name: (op, operand names)} of the entry computation, in program order."""
-    body = hlo[hlo.index("\nENTRY "):]
-    body = body[: body.index("\n}")]
-    nodes = {}
-    for line in body.splitlines()[1:]:
-        m = re.match(r"\s+(ROOT )?%([\w.\-]+) = .*? ([a-z][\w\-]*)\((.*?)\)(, |$)", line)
+CONTAINERS = ("while", "conditional", "call")
+
+
+def computations(hlo: str) -> tuple[str, dict]:
+    """(entry name, {computation: [(instruction, op, operands, called computations)]}) in program
+    order; only containers (while, conditional, call) list the computations they run."""
+    comps, entry, cur = {}, None, None
+    for line in hlo.splitlines():
+        head = re.match(r"^(ENTRY )?%([\w.\-]+) ", line)
+        if head and line.rstrip().endswith("{"):
+            cur = head.group(2)
+            comps[cur] = []
+            entry = cur if head.group(1) else entry
+            continue
+        m = re.match(r"\s+(?:ROOT )?%([\w.\-]+) = .*? ([a-z][\w\-]*)\((.*?)\)(, .*|$)", line) if cur else None
         if m:
-            nodes[m.group(2)] = (m.group(3), re.findall(r"%([\w.\-]+)", m.group(4)))
-    return nodes
+            comps[cur].append((m.group(1), m.group(2), re.findall(r"%([\w.\-]+)", m.group(3)),
+                               re.findall(r"%([\w.\-]+)", m.group(4)) if m.group(2) in CONTAINERS else []))
+    for body in comps.values():  # keep the references that name computations
+        body[:] = [(n, op, deps, [c for c in called if c in comps]) for n, op, deps, called in body]
+    return entry, comps
 
 
 def main():
     b, impl = int(sys.argv[1]), sys.argv[2]
     update, state, key = update_and_state(b, impl)
     f = jax.jit(update, donate_argnums=1)
-    nodes = entry_nodes(f.lower(key, state).compile().as_text())
-    for _ in range(5):
-        key, k = jax.random.split(key)
+    entry, comps = computations(f.lower(key, state).compile().as_text())
+    keys = list(jax.random.split(key, N + 5))
+    jax.block_until_ready(keys)
+    for k in keys[:5]:
         state = f(k, state)
     jax.block_until_ready(state)
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):
-            for _ in range(N):
-                key, k = jax.random.split(key)
+            for k in keys[5:]:
                 state = f(k, state)
             jax.block_until_ready(state)
         events = json.load(gzip.open(glob.glob(d + "/**/*.json.gz", recursive=True)[0]))["traceEvents"]
-    durs = collections.defaultdict(list)
+    kernels = {name for body in comps.values() for name, op, _, _ in body if op not in CONTAINERS}
+    per_update = collections.Counter()  # us per update: a kernel in a loop body runs several times
     for e in events:
-        if e.get("ph") == "X" and KERNEL.match(e["name"]):
-            durs[e["name"]].append(e["dur"])
-    dur = {n: statistics.median(v) for n, v in durs.items()}
-    in_branches = sum(statistics.median(v) * len(v) / N for n, v in durs.items() if n not in nodes)
-    finish, prev, total = {}, {}, 0.0
-    for name, (op, deps) in nodes.items():
-        d = in_branches if op == "conditional" else dur.get(name, 0.0)
+        if e.get("ph") == "X" and e["name"] in kernels:
+            per_update[e["name"]] += e["dur"] / N
+
+    def cost(name, op, called):
+        """A kernel's time, or a container's: every kernel it runs, as one serial block (conservative)."""
+        if op not in CONTAINERS:
+            return per_update[name]
+        return sum(cost(n, o, c) for comp in called for n, o, _, c in comps.get(comp, []))
+
+    finish, prev, own, total = {}, {}, {}, 0.0
+    for name, op, deps, called in comps[entry]:
+        own[name] = d = cost(name, op, called)
         total += d
         start, before = max(((finish.get(x, 0.0), x) for x in deps), default=(0.0, None))
         finish[name], prev[name] = start + d, before
@@ -88,9 +106,9 @@ def main():
         chain.append(n)
         n = prev.get(n)
     print(json.dumps({
-        "impl": impl, "batch": b, "kernel_ms": round(total / 1e3, 3), "critical_path_ms": round(finish[end] / 1e3, 3),
+        "impl": impl, "batch": b, "devices": str(jax.devices()), "kernel_ms": round(total / 1e3, 3), "critical_path_ms": round(finish[end] / 1e3, 3),
         "parallelism": round(total / finish[end], 2),
-        "path_kernels_over_50us": [f"{n}:{dur[n]:.0f}" for n in reversed(chain) if dur.get(n, 0) > 50]}))
+        "path_over_50us": [f"{n}:{own[n]:.0f}" for n in reversed(chain) if own[n] > 50]}))
 
 
 if __name__ == "__main__":

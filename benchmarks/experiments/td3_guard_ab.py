@@ -4,7 +4,8 @@
 
 Loads gtsjax/rl/td3.py as it was at the revision beside the current one and prints one JSON
 object: per batch (256, 4096) the updates/s of both (one update per jitted call, state donated,
-alternating windows), their ratio, and the copy kernels in each compiled update.
+alternating windows), their ratio, and the copy ops in each compiled update's HLO (`copy_kernels`:
+every computation, fusion bodies included).
 """
 
 import importlib.util
