@@ -358,6 +358,13 @@ def test_chunked_update_equals_the_one_pass_update():
     assert int(s2.step) == 1 and float(m2["alpha"]) == float(m1["alpha"]) == 1.0
 
 
+def _assert_same_state_but_skip_count(new, old, n_skipped):
+    assert int(new.n_skipped_updates) == n_skipped
+    new = new.replace(n_skipped_updates=old.n_skipped_updates)
+    assert jax.tree.structure(new) == jax.tree.structure(old)
+    jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), new, old)
+
+
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_chunked_update_with_a_non_finite_row_in_a_later_chunk_is_skipped(algo):
     # The bad reward sits in the second chunk: the average over chunks must still reject it.
@@ -371,10 +378,8 @@ def test_chunked_update_with_a_non_finite_row_in_a_later_chunk_is_skipped(algo):
         cfg = dataclasses.replace(TD3TINY, grad_chunk=8)
         state = td3.td3_init(jax.random.key(0), cfg, OBS, ACT)
         new, m = td3.td3_update(jax.random.key(1), state, batch, cfg)
-    assert bool(m["skipped"]) and int(new.n_skipped_updates) == 1 and int(new.step) == 0
-    kept = new.replace(n_skipped_updates=state.n_skipped_updates)
-    for x, y in zip(jax.tree.leaves(kept), jax.tree.leaves(state)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert bool(m["skipped"]) and int(new.step) == 0
+    _assert_same_state_but_skip_count(new, state, 1)
 
 
 def test_per_action_temperature_moves_each_alpha_towards_its_own_target():
@@ -609,13 +614,6 @@ def test_td3_huge_reward_update_is_skipped_not_poisoning_adam():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(new.critic_opt_state))
     ok, _ = td3.td3_update(jax.random.key(1), s, b, TD3TINY)
     assert int(ok.step) == 1 and int(ok.n_skipped_updates) == 0
-
-
-def _assert_same_state_but_skip_count(new, old, n_skipped):
-    assert int(new.n_skipped_updates) == n_skipped
-    new = new.replace(n_skipped_updates=old.n_skipped_updates)
-    assert jax.tree.structure(new) == jax.tree.structure(old)
-    jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), new, old)
 
 
 def test_td3_skipped_update_keeps_the_whole_state_critic_or_delayed_actor_at_fault():

@@ -134,16 +134,17 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
         a = nets.det_actor_apply(ap, obs, config.matmul_dtype)
         return -jnp.mean(nets.critic_apply(critic_p, obs, a, config.matmul_dtype)[0]), ()  # Q1 only, as in TD3
 
+    # The same one-reduction guard as SAC (`finite_step`): finite losses and squared gradients;
+    # the actor's checked only on the steps that take its gradient.
     def actor_grads(_):
         (la, _), ga = mean_value_and_grad(actor_loss, state.actor_params, batch.obs, n)
-        return la, ga
+        return la, ga, finite_step(la, ga)
 
     def no_actor_grads(_):
-        return jnp.float32(jnp.nan), jax.tree.map(jnp.zeros_like, state.actor_params)
+        return jnp.float32(jnp.nan), jax.tree.map(jnp.zeros_like, state.actor_params), jnp.bool_(True)
 
-    la, ga = jax.lax.cond(delayed, actor_grads, no_actor_grads, None)
-    # The same one-reduction guard as SAC (`finite_step`): finite losses and squared gradients.
-    ok = finite_step(lc, g) & (~delayed | finite_step(la, ga))
+    la, ga, actor_ok = jax.lax.cond(delayed, actor_grads, no_actor_grads, None)
+    ok = finite_step(lc, g) & actor_ok
 
     def apply(st):
         new = st.replace(critic_params=critic_p, critic_opt_state=critic_os, step=st.step + 1)
@@ -159,7 +160,7 @@ def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3C
         return jax.lax.cond(delayed, actor_step, lambda st: st, new)
 
     # The updates inside the branch, not both states built and one selected: the kept state is
-    # then the input itself, as in SAC's guard (at batch 256: 129 copy ops in the compiled HLO, now 57).
+    # then the input itself, as in SAC's guard (at batch 256: 129 copy ops in the compiled HLO, now 55).
     out = jax.lax.cond(ok, apply, lambda st: st, state)
     out = out.replace(n_skipped_updates=state.n_skipped_updates + (~ok).astype(jnp.int32))
     return out, {"critic_loss": lc, "actor_loss": la, "q_mean": q_mean, "skipped": ~ok, "actor_updated": delayed}
