@@ -80,11 +80,43 @@ def browser():
             b.close()
 
 
+@pytest.fixture
+def page(browser):
+    """A fresh page, closed after the test: a page left open keeps rendering in software and
+    slowed the next test's page (CI)."""
+    pg = browser.new_page(viewport=VIEW)
+    try:
+        yield pg
+    finally:
+        pg.close()
+
+
+# The scene's pixels read from the 3D canvas itself (viser creates it with preserveDrawingBuffer),
+# laid over white as the page shows it. Not page.screenshot: that waits for the compositor's next
+# frame, and in software WebGL beside busy test workers one took over 2 minutes (CI).
+_READ_CANVAS = """([x, y, w, h]) => {
+  const cs = [...document.querySelectorAll("canvas")].filter(c => c.width > 0 && c.height > 0 && c.clientWidth > 0 && c.clientHeight > 0);
+  if (!cs.length) return null;
+  const c = cs.reduce((a, b) => (a.clientWidth * a.clientHeight >= b.clientWidth * b.clientHeight ? a : b));
+  const r = c.getBoundingClientRect(), fx = c.width / r.width, fy = c.height / r.height;
+  const o = document.createElement("canvas");
+  o.width = w; o.height = h;
+  const g = o.getContext("2d");
+  g.fillStyle = "#ffffff"; g.fillRect(0, 0, w, h);
+  g.drawImage(c, (x - r.left) * fx, (y - r.top) * fy, w * fx, h * fy, 0, 0, w, h);
+  return o.toDataURL("image/png");
+}"""
+
+
 def _pixels(page) -> np.ndarray:
+    """(H, W, 3) int16 RGB of SCENE_CLIP (page coordinates) as the 3D canvas holds it."""
+    import base64
+
     from PIL import Image
 
-    # 2 minutes, not playwright's 30 s: software WebGL beside two busy test workers once took longer.
-    png = page.screenshot(clip=SCENE_CLIP, timeout=120_000)
+    url = page.evaluate(_READ_CANVAS, [SCENE_CLIP[k] for k in ("x", "y", "width", "height")])
+    assert url, "the page has no visible canvas"
+    png = base64.b64decode(url.split(",", 1)[1])
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
 
 
@@ -106,12 +138,11 @@ def _time_shown(page) -> float | None:
         return None
 
 
-def test_live_page_draws_plays_and_scrubs(log, browser):
+def test_live_page_draws_plays_and_scrubs(log, page):
     from gtsjax.logging.replay import start_server
 
     server, rep = start_server(log, port=0, verbose=False)
     try:
-        page = browser.new_page(viewport=VIEW)
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         page.wait_for_selector(VISIBLE_CANVAS, timeout=120_000)
         page.get_by_role("button", name="Play").wait_for(timeout=60_000)
@@ -164,13 +195,12 @@ def test_live_page_draws_plays_and_scrubs(log, browser):
         server.stop()
 
 
-def test_exported_html_plays_without_a_server(log, browser, tmp_path):
+def test_exported_html_plays_without_a_server(log, page, tmp_path):
     from gtsjax.logging.replay import export_html
 
     out = tmp_path / "replay.html"
     size = export_html(log, out, stride=4)
     assert size > 100_000 and out.stat().st_size == size
-    page = browser.new_page(viewport=VIEW)
     msgs = []
     page.on("console", lambda m: msgs.append(m.text))
     page.goto(out.as_uri())
@@ -183,9 +213,11 @@ def test_exported_html_plays_without_a_server(log, browser, tmp_path):
     box = page.locator("input:visible").first
 
     def t_now():
-        try:
-            return float(box.input_value())
-        except ValueError:
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+        try:  # the bar's input may be re-rendered (gone for a moment) while the page is busy
+            return float(box.input_value(timeout=10_000))
+        except (ValueError, PlaywrightTimeout):
             return math.nan
 
     assert _poll(lambda: math.isfinite(t_now())), "the exported page shows no playback time"
