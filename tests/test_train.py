@@ -367,3 +367,14 @@ def test_wall_margin_option_reaches_the_stage1_reward_and_old_runs_still_resume(
     old = [{k: v for k, v in s.items() if k != "wall_margin"} for s in _jsonable([stage1_only(TINY)])]
     assert saved_stages(old) == _jsonable([stage1_only(TINY)])
     assert saved_stages(old) != _jsonable([stage1_only(cfg)])
+
+
+def test_progress_eta_is_the_sooner_of_the_chunk_budget_and_the_time_limit():
+    # `gtsjax train --minutes 3` showed "ETA 0:55:52" (the 500-chunk budget) at 3 minutes.
+    from gtsjax.rl.loop import _eta_s
+
+    assert _eta_s(3000.0, None, 0.0) == 3000.0 and _eta_s(None, None, 5.0) is None
+    assert _eta_s(3000.0, 180.0, 100.0) == 80.0  # the time limit comes first
+    assert _eta_s(None, 180.0, 100.0) == 80.0  # before the first chunk has a rate
+    assert _eta_s(30.0, 180.0, 100.0) == 30.0  # the chunks run out first
+    assert _eta_s(3000.0, 180.0, 200.0) == 0.0  # past the limit: the last chunk is finishing

@@ -175,7 +175,8 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     last_eval = {}
     elapsed = elapsed0
     t_start = time.perf_counter()
-    prog = _Progress(n_chunks_total, int(ts.chunk), enabled=progress)
+    prog = _Progress(n_chunks_total, int(ts.chunk), enabled=progress,
+                     deadline=None if time_limit_s is None else t_start + time_limit_s)
     chunks_run = 0
     try:
         while int(ts.transitions) < total:
@@ -260,18 +261,35 @@ def _save(out: Path, ts: TrainState, meta: dict, elapsed: float):
     save_policy(out, ts.learner.actor_params, ts.norm, m)
 
 
+def _eta_s(chunks_eta_s: float | None, deadline: float | None, now: float) -> float | None:
+    """Seconds left: the chunk budget's estimate (None before one is known) or, under a time limit
+    (`deadline`, a perf_counter time), whichever comes first: training stops at the sooner."""
+    if deadline is None:
+        return chunks_eta_s
+    left = max(0.0, deadline - now)
+    return left if chunks_eta_s is None else min(chunks_eta_s, left)
+
+
 class _Progress:
     """rich progress bar: env steps/s, updates/s, ETA, current lap time."""
 
-    def __init__(self, total: int, done: int, enabled: bool = True):
+    def __init__(self, total: int, done: int, enabled: bool = True, deadline: float | None = None):
         self.enabled = enabled
         if not enabled:
             return
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from datetime import timedelta
+
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
+                                   TimeElapsedColumn)
+        from rich.text import Text
+
+        class Eta(ProgressColumn):
+            def render(self, task):
+                eta = _eta_s(task.time_remaining, deadline, time.perf_counter())
+                return Text("-:--:--" if eta is None else str(timedelta(seconds=int(eta))), style="progress.remaining")
 
         self.p = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-                          TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                          TimeElapsedColumn(), TextColumn("ETA"), Eta(),
                           TextColumn("{task.fields[info]}"))
         self.p.start()
         self.task = self.p.add_task("train", total=total, completed=done, info="")
