@@ -92,8 +92,9 @@ def page(browser):
 
 
 # The scene's pixels read from the 3D canvas itself (viser creates it with preserveDrawingBuffer),
-# laid over white as the page shows it. Not page.screenshot: that waits for the compositor's next
-# frame, and in software WebGL beside busy test workers one took over 2 minutes (CI).
+# laid over white as the page shows it (DOM overlays such as labels' HTML are not in it). Not
+# page.screenshot: that waits for the compositor's next frame, which in software WebGL took over
+# 2 minutes in CI while an earlier test's page, left open, kept rendering.
 _READ_CANVAS = """([x, y, w, h]) => {
   const cs = [...document.querySelectorAll("canvas")].filter(c => c.width > 0 && c.height > 0 && c.clientWidth > 0 && c.clientHeight > 0);
   if (!cs.length) return null;
@@ -108,16 +109,23 @@ _READ_CANVAS = """([x, y, w, h]) => {
 }"""
 
 
-def _pixels(page) -> np.ndarray:
-    """(H, W, 3) int16 RGB of SCENE_CLIP (page coordinates) as the 3D canvas holds it."""
+def _pixels(page) -> np.ndarray | None:
+    """(H, W, 3) int16 RGB of SCENE_CLIP (page coordinates) as the 3D canvas holds it; None while
+    the page shows no canvas with pixels (e.g. re-mounted), so that polls retry."""
     import base64
 
     from PIL import Image
 
     url = page.evaluate(_READ_CANVAS, [SCENE_CLIP[k] for k in ("x", "y", "width", "height")])
-    assert url, "the page has no visible canvas"
+    if not url:
+        return None
     png = base64.b64decode(url.split(",", 1)[1])
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def _n_differing(a: np.ndarray | None, ref: np.ndarray) -> int:
+    """Pixels of `a` whose RGB differs from `ref`'s by more than 60 in sum (0 when `a` is None)."""
+    return 0 if a is None else int((np.abs(a - ref).sum(-1) > 60).sum())
 
 
 def _poll(fn, timeout: float = 120.0, every: float = 0.25):
@@ -148,20 +156,26 @@ def test_live_page_draws_plays_and_scrubs(log, page):
         page.get_by_role("button", name="Play").wait_for(timeout=60_000)
         assert _poll(lambda: _time_shown(page) == 0.0)
 
-        # The canvas draws the track: hiding it (the "Track" checkbox) changes many pixels.
+        # The canvas draws the track: hiding it (the "Track" checkbox) changes many pixels. Each
+        # side is a steady, non-blank frame: a canvas resized by viser's adaptive resolution reads
+        # blank until its next frame, which would count as "changed" on its own.
         def settled():
             a = _pixels(page)
             time.sleep(0.5)
             b = _pixels(page)
+            if a is None or b is None:
+                return None
             return [a] if np.abs(a - b).sum(-1).max() < 30 and (a.std() > 1.0) else None
 
         steady = _poll(settled)
         assert steady, "the 3D canvas never drew a steady scene"
         with_track = steady[0]
         page.get_by_role("checkbox", name="Track", exact=True).uncheck()
-        changed = _poll(lambda: int((np.abs(_pixels(page) - with_track).sum(-1) > 60).sum()) > 400)
-        assert changed, "hiding the track did not change the canvas"
+        hidden = _poll(lambda: (f := settled()) and _n_differing(f[0], with_track) > 400 and f)
+        assert hidden, "hiding the track did not change the canvas"
         page.get_by_role("checkbox", name="Track", exact=True).check()
+        back = _poll(lambda: (f := settled()) and _n_differing(f[0], hidden[0]) > 400 and f)
+        assert back, "showing the track again did not change the canvas back"
 
         # Play: the time shown advances; pause stops it.
         page.get_by_role("button", name="Play").click()
@@ -207,8 +221,7 @@ def test_exported_html_plays_without_a_server(log, page, tmp_path):
     page.wait_for_selector(VISIBLE_CANVAS, timeout=120_000)
     assert _poll(lambda: any("Embedded data loaded" in m for m in msgs)), msgs
     blank = np.full((SCENE_CLIP["height"], SCENE_CLIP["width"], 3), 255, np.int16)
-    assert _poll(lambda: int((np.abs(_pixels(page) - blank).sum(-1) > 60).sum()) > 400), \
-        "the exported page never drew the scene"
+    assert _poll(lambda: _n_differing(_pixels(page), blank) > 400), "the exported page never drew the scene"
     # Its own player: the time box in the bottom bar advances.
     box = page.locator("input:visible").first
 
@@ -220,7 +233,8 @@ def test_exported_html_plays_without_a_server(log, page, tmp_path):
         except (ValueError, PlaywrightTimeout):
             return math.nan
 
-    assert _poll(lambda: math.isfinite(t_now())), "the exported page shows no playback time"
-    t0 = t_now()
+    t0 = _poll(lambda: math.isfinite(t := t_now()) and (t,))  # a tuple: 0.0 is a reading too
+    assert t0, "the exported page shows no playback time"
+    t0 = t0[0]
     # Changed, not only advanced: on a slow machine the player may have reached the end and looped.
     assert _poll(lambda: abs(t_now() - t0) >= 0.5), "the exported replay does not play"
