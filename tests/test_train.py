@@ -378,3 +378,21 @@ def test_progress_eta_is_the_sooner_of_the_chunk_budget_and_the_time_limit():
     assert _eta_s(None, 180.0, 100.0) == 80.0  # before the first chunk has a rate
     assert _eta_s(30.0, 180.0, 100.0) == 30.0  # the chunks run out first
     assert _eta_s(3000.0, 180.0, 200.0) == 0.0  # past the limit: the last chunk is finishing
+
+
+def test_progress_eta_stays_known_when_chunks_take_longer_than_30_s():
+    import io
+
+    from rich.console import Console
+
+    from gtsjax.rl.loop import _Progress
+
+    now = [0.0]
+    p = _Progress(10, 0, get_time=lambda: now[0], console=Console(file=io.StringIO()))
+    try:
+        for _ in range(2):
+            now[0] += 45.0
+            p.update({"env_steps_per_s": 600.0, "updates_per_s": 80.0, "speed_kmh": 150.0})
+        assert p.p.tasks[0].time_remaining == pytest.approx(8 * 45.0)
+    finally:
+        p.close()

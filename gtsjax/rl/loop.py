@@ -273,7 +273,8 @@ def _eta_s(chunks_eta_s: float | None, deadline: float | None, now: float) -> fl
 class _Progress:
     """rich progress bar: env steps/s, updates/s, ETA, current lap time."""
 
-    def __init__(self, total: int, done: int, enabled: bool = True, deadline: float | None = None):
+    def __init__(self, total: int, done: int, enabled: bool = True, deadline: float | None = None,
+                 get_time=None, console=None):
         self.enabled = enabled
         if not enabled:
             return
@@ -290,7 +291,10 @@ class _Progress:
 
         self.p = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                           TimeElapsedColumn(), TextColumn("ETA"), Eta(),
-                          TextColumn("{task.fields[info]}"))
+                          TextColumn("{task.fields[info]}"),
+                          # rich's rate is over the last 30 s by default: a chunk longer than that
+                          # (the paper preset) left one sample and no ETA at all.
+                          speed_estimate_period=3600.0, get_time=get_time, console=console)
         self.p.start()
         self.task = self.p.add_task("train", total=total, completed=done, info="")
 
