@@ -813,6 +813,28 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
         assert not any(k.startswith("ratio") for r in rows for k in r)
     else:  # the mixed row's ratio says that it is against brax's float32
         assert "ratio_vs_brax" in ours[0] and "ratio_vs_brax_float32" in ours[1]
+        lo, mid, hi = ours[0]["ratio_vs_brax_windows"]
+        assert 0 < lo <= mid <= hi
+
+
+def test_window_ratios_pair_adjacent_windows_and_interleaving_times_each_step_alike():
+    from gtsjax.bench import interleaved_windows, window_ratios
+
+    # pairs, not medians: (1/2, 4/2, 9/3) -> min 0.5, median 2, max 3
+    assert window_ratios([1.0, 4.0, 9.0], [2.0, 2.0, 3.0]) == [0.5, 2.0, 3.0]
+    with pytest.raises(ValueError):
+        window_ratios([1.0], [1.0, 2.0])
+    calls = {"a": 0, "b": 0}
+
+    def counter(name):
+        def step(c):
+            calls[name] += 1
+            return c + 1
+        return step
+
+    w = interleaved_windows({"a": (counter("a"), 0), "b": (counter("b"), 0)}, seconds=0.01, repeats=3)
+    assert list(w) == ["a", "b"] and all(len(v) == 3 and min(v) > 0 for v in w.values())
+    assert calls["a"] >= 2 + 3 and calls["b"] >= 2 + 3  # warm-up, one sizing call, >= 1 per window
 
 
 def test_bench_stepper_runs_per_call_updates_in_one_call():

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from gtsjax import replay
-from gtsjax.bench import interleaved_rates
+from gtsjax.bench import interleaved_windows, window_ratios
 from gtsjax.rl import sac
 
 OBS_DIM, ACT_DIM, HIDDEN = 96, 2, (256, 256)
@@ -133,7 +133,8 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
     per jitted call and with a scan of several, all of one batch size in alternating windows
     (updates_per_s counts updates, not calls). When brax ran, our float32 row carries
     `ratio_vs_brax` and a mixed-precision row `ratio_vs_brax_float32`, against brax's row of the
-    same protocol."""
+    same protocol (the ratio of the medians), and beside each `..._windows`: [min, median, max] of
+    the ratio within each pair of adjacent windows, the spread the host's noise gives it."""
     out = []
     for b in batches:
         steps = {}
@@ -146,7 +147,8 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
                     steps[("brax", n)] = _brax_step(b, n)
             except ImportError:
                 pass
-        rates = {k: v * k[1] for k, v in interleaved_rates(steps, seconds, repeats).items()}
+        windows = interleaved_windows(steps, seconds, repeats)
+        rates = {k: statistics.median(v) * k[1] for k, v in windows.items()}
         for n in updates_per_call:
             brax = rates.get(("brax", n))
             for d in matmul_dtypes:
@@ -156,6 +158,7 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
                 if brax is not None:
                     key = "ratio_vs_brax" if d == "float32" else "ratio_vs_brax_float32"
                     out[-1][key] = round(r / brax, 3)
+                    out[-1][key + "_windows"] = window_ratios(windows[(f"gtsjax/{d}", n)], windows[("brax", n)])
             if brax is not None:
                 out.append({"impl": "brax", "batch": b, "matmul_dtype": "float32", "updates_per_call": n,
                             "updates_per_s": round(brax, 2)})
