@@ -44,7 +44,48 @@ def _wxyz(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
 
 
+LINE_TOL = 0.02  # m: how far a drawn track line may stray from its samples (the lines are 0.3-0.5 m wide)
+
+
+def _douglas_peucker(pts: np.ndarray, tol: float) -> np.ndarray:
+    """Sorted indices of the vertices of the open polyline pts (N, 2) that Douglas-Peucker keeps:
+    every dropped vertex lies within `tol` of the segment between its kept neighbours."""
+    keep = np.zeros(len(pts), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(pts) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        ab, rel = pts[j] - pts[i], pts[i + 1:j] - pts[i]
+        n = math.hypot(*ab)
+        # distance to the chord's line, or to its end point when the chord has no length
+        d = np.abs(rel[:, 0] * ab[1] - rel[:, 1] * ab[0]) / n if n > 0 else np.hypot(rel[:, 0], rel[:, 1])
+        k = int(np.argmax(d))
+        if d[k] > tol:
+            m = i + 1 + k
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    return np.flatnonzero(keep)
+
+
+def _simplify_closed(poly: np.ndarray, tol: float = LINE_TOL) -> np.ndarray:
+    """(M, 2) vertices of the closed polyline poly (N, 2) with those Douglas-Peucker can drop
+    within `tol` left out. Fewer segments for the browser to draw: world-unit lines cost it per
+    segment, and the ~6,600 of a 4.4 km track's three lines held software WebGL at ~1 frame/s."""
+    poly = np.asarray(poly, np.float64)
+    if len(poly) < 4:
+        return poly
+    far = int(np.argmax(np.hypot(*(poly - poly[0]).T)))  # split the loop where it is widest
+    loop = np.r_[poly, poly[:1]]
+    a = _douglas_peucker(loop[:far + 1], tol)
+    b = far + _douglas_peucker(loop[far:], tol)
+    return loop[np.r_[a, b[1:-1]]]
+
+
 def _closed_segments(poly: np.ndarray, z: float) -> np.ndarray:
+    """(M, 2, 3) float32 segments of the closed polyline poly (N, 2), simplified, at height z."""
+    poly = _simplify_closed(poly)
     a = np.c_[poly, np.full(len(poly), z)]
     return np.stack([a, np.roll(a, -1, axis=0)], axis=1).astype(np.float32)
 
