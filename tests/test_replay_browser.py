@@ -20,7 +20,7 @@ CHROMIUM = os.environ.get("GTSJAX_CHROMIUM", "/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
          "--disable-gpu-sandbox"]
 VIEW = {"width": 900, "height": 560}  # small: WebGL renders in software
-SCENE_CLIP = {"x": 0, "y": 150, "width": 540, "height": 400}  # left of the GUI panel, below the toast
+SCENE_CLIP = {"x": 0, "y": 150, "width": 540, "height": 400}  # page coordinates, left of the GUI panel
 # The page holds a zero-size canvas too; plain "canvas" waited on it when it came first (CI).
 VISIBLE_CANVAS = "canvas:visible"
 

@@ -41,8 +41,29 @@ def test_expressway_lines_lose_most_segments_and_stay_within_2_cm():
     t = get_track("expressway")
     for poly in (np.asarray(t.left, np.float64), np.asarray(t.right, np.float64), np.asarray(t.xy, np.float64)):
         q = _check(poly, LINE_TOL)
-        assert len(q) < len(poly) / 3  # 2,203 samples -> ~470 vertices
+        assert len(q) < 600  # of 2,203 samples (463-478 kept)
     seg = _closed_segments(np.asarray(t.left), 0.05)
     assert seg.dtype == np.float32 and seg.shape[1:] == (2, 3) and np.all(seg[:, :, 2] == np.float32(0.05))
     np.testing.assert_array_equal(seg[1:, 0], seg[:-1, 1])  # consecutive segments join
     np.testing.assert_array_equal(seg[0, 0], seg[-1, 1])  # and close the loop
+
+
+def test_a_point_that_doubles_back_along_the_chord_is_kept():
+    # (-10, 0) lies on the line of the chord from (100, 0) back to (0, 0), 10 m beyond its end
+    loop = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 0.0], [-10.0, 0.0]])
+    q = _simplify_closed(loop, 0.02)
+    assert q.tolist() == [[0.0, 0.0], [100.0, 0.0], [-10.0, 0.0]]
+    assert _distance_to_closed(loop, q).max() <= 0.02
+
+
+def test_degenerate_loops_repeated_points_and_few_points():
+    for few in (np.zeros((1, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])):
+        np.testing.assert_array_equal(_simplify_closed(few), few)  # nothing to drop
+    same = np.ones((6, 2))
+    q = _simplify_closed(same)
+    assert len(q) >= 1 and np.all(q == 1.0)
+    # every corner of a square sampled with repeats survives; the repeats and edge midpoints go
+    sq = np.array([[0, 0], [0, 0], [1, 0], [2, 0], [2, 0], [2, 1], [2, 2], [1, 2], [0, 2], [0, 1]], float)
+    q = _simplify_closed(sq, 0.01)
+    assert {tuple(v) for v in q.tolist()} == {(0, 0), (2, 0), (2, 2), (0, 2)}
+    assert _distance_to_closed(sq, q).max() <= 0.01

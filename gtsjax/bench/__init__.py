@@ -39,7 +39,7 @@ def interleaved_rates(steps: dict, seconds: float, repeats: int) -> dict:
 
 
 def window_ratios(a: list, b: list) -> list:
-    """[min, median, max] of a[i] / b[i], the ratio within each pair of adjacent windows: how far
-    the host's noise moves a ratio of medians."""
+    """[min, median, max] of a[i] / b[i], the ratio within each round i of `interleaved_windows`:
+    how far the host's noise moves a ratio of medians."""
     r = [x / y for x, y in zip(a, b, strict=True)]
     return [round(min(r), 3), round(statistics.median(r), 3), round(max(r), 3)]

@@ -58,9 +58,10 @@ def _douglas_peucker(pts: np.ndarray, tol: float) -> np.ndarray:
         if j <= i + 1:
             continue
         ab, rel = pts[j] - pts[i], pts[i + 1:j] - pts[i]
-        n = math.hypot(*ab)
-        # distance to the chord's line, or to its end point when the chord has no length
-        d = np.abs(rel[:, 0] * ab[1] - rel[:, 1] * ab[0]) / n if n > 0 else np.hypot(rel[:, 0], rel[:, 1])
+        # distance to the chord as a segment (a point that doubles back beyond its end is far from
+        # it, however near its line); a chord of no length is its end point
+        t = np.clip(rel @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+        d = np.hypot(*(rel - t[:, None] * ab).T)
         k = int(np.argmax(d))
         if d[k] > tol:
             m = i + 1 + k

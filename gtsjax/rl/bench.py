@@ -49,7 +49,7 @@ def _random_batch(key: jax.Array, b: int) -> replay.Transition:
 
 
 def _stepper(update, state, key, per_call: int, compiler_options: dict | None = None):
-    """(step, carry) for `interleaved_rates`: each step one jitted call of `per_call` updates
+    """(step, carry) for `interleaved_windows`: each step one jitted call of `per_call` updates
     (update(key, state) -> state; a `lax.scan` when per_call > 1), the state donated.
     compiler_options: XLA options for this program alone (`jax.jit(compiler_options=)`)."""
     if per_call == 1:
@@ -134,7 +134,8 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
     (updates_per_s counts updates, not calls). When brax ran, our float32 row carries
     `ratio_vs_brax` and a mixed-precision row `ratio_vs_brax_float32`, against brax's row of the
     same protocol (the ratio of the medians), and beside each `..._windows`: [min, median, max] of
-    the ratio within each pair of adjacent windows, the spread the host's noise gives it."""
+    the ratio within each round of windows (ours and brax's of the same protocol, timed one after
+    the other but for our other dtype between them), the spread the host's noise gives it."""
     out = []
     for b in batches:
         steps = {}

@@ -284,9 +284,11 @@ class _Progress:
                                    TimeElapsedColumn)
         from rich.text import Text
 
+        clock = get_time or time.perf_counter  # the deadline's clock
+
         class Eta(ProgressColumn):
             def render(self, task):
-                eta = _eta_s(task.time_remaining, deadline, time.perf_counter())
+                eta = _eta_s(task.time_remaining, deadline, clock())
                 return Text("-:--:--" if eta is None else str(timedelta(seconds=int(eta))), style="progress.remaining")
 
         self.p = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
