@@ -817,10 +817,10 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
         assert 0 < lo <= mid <= hi
 
 
-def test_window_ratios_pair_adjacent_windows_and_interleaving_times_each_step_alike():
+def test_window_ratios_take_each_round_apart_and_interleaving_times_every_step():
     from gtsjax.bench import interleaved_windows, window_ratios
 
-    # pairs, not medians: (1/2, 4/2, 9/3) -> min 0.5, median 2, max 3
+    # round by round, not of medians: (1/2, 4/2, 9/3) -> min 0.5, median 2, max 3
     assert window_ratios([1.0, 4.0, 9.0], [2.0, 2.0, 3.0]) == [0.5, 2.0, 3.0]
     with pytest.raises(ValueError):
         window_ratios([1.0], [1.0, 2.0])

@@ -263,7 +263,7 @@ def _save(out: Path, ts: TrainState, meta: dict, elapsed: float):
 
 def _eta_s(chunks_eta_s: float | None, deadline: float | None, now: float) -> float | None:
     """Seconds left: the chunk budget's estimate (None before one is known) or, under a time limit
-    (`deadline`, a perf_counter time), whichever comes first: training stops at the sooner."""
+    (`deadline`, on the same clock as `now`), whichever comes first: training stops at the sooner."""
     if deadline is None:
         return chunks_eta_s
     left = max(0.0, deadline - now)
