@@ -88,7 +88,7 @@ def cmd_bench(args):
         # The insert first, before the SAC runs allocate: a 0.03-0.05 ms call is sensitive to
         # the process's state (one run after the SAC benchmark read 0.19 ms; docs/benchmarks.md).
         insert = {"impl": "replay_insert", "capacity": 1_000_000, "rows": 80,
-                  "ms_per_insert": round(float(bench_replay_insert()), 4)}
+                  **{k: round(float(v), 4) for k, v in bench_replay_insert().items()}}
         rows = bench_sac() + [insert]
     elif args.what == "fuzz":
         from gtsjax.bench.fuzz import fuzz

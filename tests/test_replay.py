@@ -119,3 +119,28 @@ def test_memory_at_paper_size_under_budget():
     nbytes = sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(s))
     assert nbytes == 782_000_008
     assert nbytes < 0.8e9
+
+
+def test_insert_scan_benchmark_writes_fresh_rows_at_each_step_and_wraps():
+    from gtsjax.rl.bench import _insert_scan
+
+    cap, rows, length = 10, 4, 3
+    batch = replay.Transition(jnp.zeros((rows, 2)), jnp.zeros((rows, 1)), jnp.arange(rows, dtype=jnp.float32),
+                              jnp.zeros((rows, 2)), jnp.zeros((rows,), bool), jnp.zeros((rows,), bool))
+    s = replay.init(cap, 2, 1).replace(insert_pos=jnp.int32(8))
+    s = _insert_scan(batch, length)(s)
+    # 12 rows from position 8 wrap twice over a 10-row buffer: step i's rows are reward 0..3 + i
+    assert int(s.insert_pos) == (8 + length * rows) % cap and int(s.size) == cap
+    expect = np.zeros(cap, np.float32)
+    for i in range(length):
+        expect[(8 + i * rows + np.arange(rows)) % cap] = np.arange(rows) + i
+    np.testing.assert_array_equal(np.asarray(s.reward), expect)
+    assert float(s.obs[(8 + 2 * rows) % cap, 0]) == 2.0  # every float leaf carries the step's offset
+
+
+def test_bench_replay_insert_reports_the_call_the_scan_and_the_floor():
+    from gtsjax.rl.bench import bench_replay_insert
+
+    r = bench_replay_insert(capacity=1000, n=20, repeats=1, scan_length=10)
+    assert set(r) == {"ms_per_insert", "ms_per_insert_in_scan", "ms_per_call_floor"}
+    assert all(0 < v < 1e3 for v in r.values())

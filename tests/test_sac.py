@@ -566,6 +566,41 @@ def test_td3_target_smoothing_clip():
     np.testing.assert_allclose(np.asarray(y), y_np, rtol=1e-5, atol=1e-5)
 
 
+def np_det_actor(p, obs):
+    h = np_mlp(p["torso"], obs, activate_last=True)
+    return np.tanh(h @ np.asarray(p["out"]["w"], np.float64) + np.asarray(p["out"]["b"], np.float64))
+
+
+def test_td3_losses_and_target_networks_against_hand_computed_values():
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    # targets apart from the online networks, so that the Polyak check can tell them apart
+    s = s.replace(target_actor_params=jax.tree.map(lambda x: x * 0.5, s.target_actor_params),
+                  target_critic_params=jax.tree.map(lambda x: x * 0.7, s.target_critic_params),
+                  step=jnp.int32(1))  # (step + 1) % policy_delay == 0: a delayed step
+    b = make_batch(11)
+    key = jax.random.key(5)
+    new, m = td3.td3_update(key, s, b, TD3TINY)
+    assert bool(m["actor_updated"]) and not bool(m["skipped"])
+    f64 = lambda x: np.asarray(x, np.float64)
+    obs, act, nobs = f64(b.obs), f64(b.action), f64(b.next_obs)
+    # y = r + gamma (1 - term) min_j Q'_j(s', clip(mu'(s') + clip(0.2 z, -0.5, 0.5), -1, 1)),
+    # z the update key's standard normal draw over the batch
+    z = f64(jax.random.normal(key, (8, ACT)))
+    a2 = np.clip(np_det_actor(s.target_actor_params, nobs) + np.clip(0.2 * z, -0.5, 0.5), -1, 1)
+    y = f64(b.reward) + 0.9 * (1 - f64(b.terminated)) * np_q(s.target_critic_params, nobs, a2).min(0)
+    q = np_q(s.critic_params, obs, act)
+    np.testing.assert_allclose(float(m["critic_loss"]), np.sum(np.mean(0.5 * (q - y) ** 2, -1)), rtol=1e-5)
+    np.testing.assert_allclose(float(m["q_mean"]), q.mean(), rtol=1e-5, atol=1e-6)
+    # the actor's loss -mean Q_1(s, mu(s)) at the critics just updated (Q_1 only)
+    la = -np.mean(np_q(new.critic_params, obs, np_det_actor(s.actor_params, obs))[0])
+    np.testing.assert_allclose(float(m["actor_loss"]), la, rtol=1e-5, atol=1e-6)
+    # targets <- tau * online (new) + (1 - tau) * target, tau = 0.1
+    for online, old, got in [(new.actor_params, s.target_actor_params, new.target_actor_params),
+                             (new.critic_params, s.target_critic_params, new.target_critic_params)]:
+        for o, t, g in zip(jax.tree.leaves(online), jax.tree.leaves(old), jax.tree.leaves(got)):
+            np.testing.assert_allclose(f64(g), 0.1 * f64(o) + 0.9 * f64(t), rtol=1e-6, atol=1e-7)
+
+
 def test_td3_delayed_actor_and_skip():
     s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
     b = make_batch(1)

@@ -95,6 +95,54 @@ def test_a_stage_without_exploration_reset_keeps_the_temperature(tmp_path, monke
     assert all(r["alpha_steer"] == r["alpha_throttle"] != "" for r in rows)
 
 
+def test_resume_from_a_checkpoint_at_a_stage_switch_still_resets_exploration_bit_exactly(tmp_path, monkeypatch):
+    # Bug fixed in session 16: the checkpoint of the chunk that ends stage b was restored as
+    # already in stage c, so the resumed run skipped c's exploration reset.
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    calls = []
+    orig = Trainer.reset_exploration
+    monkeypatch.setattr(Trainer, "reset_exploration", lambda self, *a: calls.append(1) or orig(self, *a))
+    cfg = dataclasses.replace(TINY, eval_every_chunks=0)
+    stages = [Stage("a", 80, "stage1"), Stage("b", 80, "stage1", reset_exploration=False),
+              Stage("c", 160, "stage1", c_w=0.02)]
+    track = get_track("procedural:1")
+    run = lambda out, **kw: train(cfg, track, out, stages=stages, progress=False, log=lambda *a: None, **kw)
+    run(tmp_path / "straight")
+    assert len(calls) == 1
+    run(tmp_path / "split", max_chunks=2)  # 2 x 80 transitions: saved at the end of stage b
+    assert checkpoint.read_metadata(tmp_path / "split" / "checkpoint.safetensors")["stage_index"] == 1
+    run(tmp_path / "split", resume=True)
+    assert len(calls) == 2
+    a = _leaves(tmp_path / "straight" / "checkpoint.safetensors")
+    b = _leaves(tmp_path / "split" / "checkpoint.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    meta = checkpoint.read_metadata(tmp_path / "split" / "checkpoint.safetensors")
+    assert meta["stage_index"] == 2 and meta["transitions"] == 320
+
+
+def test_resume_rejects_a_stage_index_outside_the_stages(tmp_path):
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    cfg = dataclasses.replace(TINY, eval_every_chunks=0)
+    track = get_track("procedural:1")
+    train(cfg, track, tmp_path, progress=False, log=lambda *a: None, max_chunks=1)
+    path = tmp_path / "checkpoint.safetensors"
+    from safetensors import safe_open
+    from safetensors.numpy import load_file, save_file
+
+    with safe_open(str(path), "numpy") as f:
+        header = f.metadata()
+    header["user"] = json.dumps(dict(json.loads(header["user"]), stage_index=3))
+    save_file(load_file(str(path)), str(path), metadata=header)
+    with pytest.raises(checkpoint.CheckpointError, match="'stage_index' is 3; expected an integer in 0..0"):
+        train(cfg, track, tmp_path, progress=False, log=lambda *a: None, resume=True)
+
+
 def test_per_action_temperatures_train_log_and_resume(tmp_path):
     from gtsjax.rl.loop import train
     from gtsjax.track import get_track
@@ -396,3 +444,38 @@ def test_progress_eta_stays_known_when_chunks_take_longer_than_30_s():
         assert p.p.tasks[0].time_remaining == pytest.approx(8 * 45.0)
     finally:
         p.close()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.2])
+def test_td3_trainer_explores_with_the_noise_of_its_config(expressway, monkeypatch, noise):
+    # Bug fixed in session 16: the chunk called td3_act with its default noise of 0.1.
+    from gtsjax.rl.td3 import TD3Config, td3_init
+    from gtsjax.rl.train import TrainConfig
+
+    monkeypatch.setattr(TrainConfig, "learner_config", lambda self: TD3Config(
+        hidden=self.hidden, batch_size=self.batch_size, exploration_noise=noise))
+    cfg = dataclasses.replace(TINY, algo="td3")
+    tr = Trainer(cfg, make_env(cfg, expressway))
+    learner = td3_init(jax.random.key(0), tr.lcfg, 96, 2)
+    obs = jax.random.normal(jax.random.key(1), (512, 96))
+    mu = tr._act(jax.random.key(2), learner, obs, True)
+    a = tr._act(jax.random.key(2), learner, obs, False)
+    # the actor's mean sits well inside [-1, 1] at initialisation, so clipping rarely acts
+    assert float(np.max(np.abs(mu))) < 0.5
+    assert float(np.std(np.asarray(a - mu))) == pytest.approx(noise, abs=0.02)
+
+
+def test_no_update_runs_before_start_steps_and_then_updates_per_step_per_world_step():
+    from gtsjax.track import get_track
+
+    cfg = dataclasses.replace(TINY, updates_per_step=2)
+    track = get_track("procedural:1")
+    env = make_env(cfg, track)
+    tr = Trainer(cfg, env)
+    params = stage_params(env, track, Stage("stage1", 1000, "stage1"))
+    ts = tr.init(jax.random.key(0), params)
+    ts, _ = tr.run_chunk(ts, params)  # transitions 0-80 < start_steps = 100: random actions only
+    assert int(ts.transitions) == 80 and int(ts.learner.step) == 0
+    ts, _ = tr.run_chunk(ts, params)
+    # world steps after which >= 100 transitions are stored: 100, 104, ..., 160 (4 cars each)
+    assert int(ts.learner.step) == 16 * 2

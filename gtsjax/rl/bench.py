@@ -166,26 +166,59 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
     return out
 
 
-def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int = OBS_DIM,
-                        act_dim: int = ACT_DIM, n: int = 2000, repeats: int = 5) -> float:
-    """Median ms per `add` of `rows` rows into a full `capacity` buffer (jitted, buffer donated)."""
-    state = replay.init(capacity, obs_dim, act_dim)
-    state = state.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))  # full, wrapping
-    b = _random_batch(jax.random.key(0), rows)
-    if obs_dim != OBS_DIM or act_dim != ACT_DIM:
-        b = replay.Transition(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
-                              jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
+def _median_ms(fn, carry, n: int, repeats: int, per: int = 1) -> float:
+    """Median over `repeats` timed runs of `n` calls `carry = fn(carry)` of ms per call / `per`
+    (10 calls of warm-up first)."""
     for _ in range(10):
-        state = replay.add_jit(state, b)
-    jax.block_until_ready(state)
+        carry = fn(carry)
+    jax.block_until_ready(carry)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(n):
-            state = replay.add_jit(state, b)
-        jax.block_until_ready(state)
-        times.append((time.perf_counter() - t0) / n * 1e3)
+            carry = fn(carry)
+        jax.block_until_ready(carry)
+        times.append((time.perf_counter() - t0) / (n * per) * 1e3)
     return statistics.median(times)
+
+
+def _insert_scan(batch: replay.Transition, length: int):
+    """A jitted function (buffer donated) running `length` adds in one `lax.scan`, as the training
+    chunk runs them: step i writes `batch`'s rows plus i (fresh rows, so no add can be hoisted)."""
+    def body(state, i):
+        rows = jax.tree.map(lambda x: x if x.dtype == jnp.bool_ else x + i.astype(x.dtype), batch)
+        return replay.add(state, rows), None
+
+    return jax.jit(lambda state: jax.lax.scan(body, state, jnp.arange(length))[0], donate_argnums=0)
+
+
+def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int = OBS_DIM,
+                        act_dim: int = ACT_DIM, n: int = 2000, repeats: int = 5,
+                        scan_length: int = 1000) -> dict:
+    """Medians, in ms, of `rows` rows added to a full `capacity` buffer (wrapping at its end):
+    - `ms_per_insert`: one `add` per jitted call, the buffer donated (`replay.add_jit`);
+    - `ms_per_insert_in_scan`: per add within one jitted `lax.scan` of `scan_length` adds, how the
+      training chunk runs them (no call per add; making each step's fresh rows is included);
+    - `ms_per_call_floor`: a donated jitted call with the same arguments that only advances
+      `insert_pos`: what such a call costs on this host without writing any row.
+    """
+    b = _random_batch(jax.random.key(0), rows)
+    if obs_dim != OBS_DIM or act_dim != ACT_DIM:
+        b = replay.Transition(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
+                              jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
+
+    def full():
+        s = replay.init(capacity, obs_dim, act_dim)
+        return s.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))
+
+    # keep_unused: the batch is passed as the insert passes it, though this call does not read it
+    bump = jax.jit(lambda s, _: s.replace(insert_pos=(s.insert_pos + rows) % capacity), donate_argnums=0,
+                   keep_unused=True)
+    scan = _insert_scan(b, scan_length)
+    out = {"ms_per_insert": _median_ms(lambda s: replay.add_jit(s, b), full(), n, repeats)}
+    out["ms_per_insert_in_scan"] = _median_ms(scan, full(), max(1, n // scan_length), repeats, per=scan_length)
+    out["ms_per_call_floor"] = _median_ms(lambda s: bump(s, b), full(), n, repeats)
+    return out
 
 
 def main() -> None:
@@ -193,7 +226,10 @@ def main() -> None:
     s = jax.eval_shape(lambda: replay.init(1_000_000, OBS_DIM, ACT_DIM))
     nbytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(s))
     print(f"replay buffer 1e6 x {OBS_DIM}: {nbytes:,} bytes")
-    print(f"replay insert 80 rows into full 1e6 buffer: {bench_replay_insert():.4f} ms")
+    ins = bench_replay_insert()
+    print(f"replay insert 80 rows into full 1e6 buffer: {ins['ms_per_insert']:.4f} ms per call, "
+          f"{ins['ms_per_insert_in_scan']:.4f} ms in a scan, a call without the insert "
+          f"{ins['ms_per_call_floor']:.4f} ms")
     for r in bench_sac():
         print(f"{r['impl']:>7} {r['matmul_dtype']:>8}  batch {r['batch']:>5}  {r['updates_per_call']} per call  "
               f"{r['updates_per_s']:8.1f} updates/s")

@@ -140,6 +140,14 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))
+        # The stage whose parameters the saved chunk ran with: a checkpoint taken at the end of
+        # a chunk that crossed into the next stage must still make that switch (and its
+        # exploration reset) on resume, as the straight run does before its next chunk.
+        applied = prev.get("stage_index", _stage_at(stages, int(ts.transitions)))  # older runs: no key
+        if type(applied) is not int or not 0 <= applied < len(stages):
+            raise checkpoint.CheckpointError(
+                f"{ckpt_path}: metadata field 'stage_index' is {applied!r}; expected an integer "
+                f"in 0..{len(stages) - 1}")
     else:
         ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
         elapsed0 = 0.0
@@ -170,7 +178,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     policy_apply = make_policy_apply(cfg.algo, cfg.learner_config().action_scale)
     per_chunk = cfg.chunk_steps * cfg.n_groups
     n_chunks_total = math.ceil(total / per_chunk)
-    stage_i = _stage_at(stages, int(ts.transitions))
+    stage_i = applied if resume else 0
     params = params_for(stage_i)
     last_eval = {}
     elapsed = elapsed0
@@ -235,7 +243,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
                 time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
             if done or stop or int(ts.chunk) % save_every == 0:
-                _save(out, ts, dict(meta, summary=summary), elapsed)
+                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i), elapsed)
             if stop:
                 break
     finally:

@@ -19,8 +19,9 @@ tuple `target_entropy`, one alpha_i per action component with its own target H_i
 diagonal Gaussian factorises over the components (an extension, not the paper's SAC; why it is
 offered: docs/results.md, a saturated throttle spends the summed target that the steering needs).
 
-Non-finite guard: if any loss or any new parameter / optimiser value is not finite, the whole state
-is kept as it was, except `n_skipped_updates` + 1 (`step` is not advanced).
+Non-finite guard: if any loss or the sum of squared gradients is not finite (`finite_step`: then
+every new parameter and Adam moment is finite too), the whole state is kept as it was, except
+`n_skipped_updates` + 1 (`step` is not advanced).
 """
 
 from __future__ import annotations

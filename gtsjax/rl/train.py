@@ -221,7 +221,9 @@ class Trainer:
         if cfg.algo == "sac":
             self._init, self._update, self._act = sac_init, sac_update_unjitted, sac_act
         else:
-            self._init, self._update, self._act = td3_init, td3_update_unjitted, td3_act
+            noise = self.lcfg.exploration_noise  # the config's, not td3_act's default
+            self._init, self._update = td3_init, td3_update_unjitted
+            self._act = lambda k, learner, obs, det: td3_act(k, learner, obs, det, noise)
         self.run_chunk = jax.jit(self._chunk, donate_argnums=(0,))
 
     # ------------------------------------------------------------------ init
