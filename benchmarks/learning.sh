@@ -14,7 +14,7 @@
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder
 # (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
-# machine (default: all at once).
+# machine (default: all at once); OVERWRITE=1 replaces runs already in $OUT (otherwise refused).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
@@ -26,10 +26,15 @@ for s in $SEEDS; do
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
     ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} \
-    --minutes "$MIN" --no-progress > "$OUT/seed$s.log" 2>&1 &
-  if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
+    --minutes "$MIN" --no-progress ${OVERWRITE:+--overwrite} > "$OUT/seed$s.log" 2>&1 &
+  if [ -n "${SEQUENTIAL:-}" ]; then wait $! || failed=1; else pids="${pids:-} $!"; fi
 done
-wait
+# A failed run (e.g. its folder already held one) must not let the old run's files be evaluated.
+for p in ${pids:-}; do wait "$p" || failed=1; done
+if [ -n "${failed:-}" ]; then
+  echo "learning.sh: a training run failed; see $OUT/seed*.log" >&2
+  exit 1
+fi
 for s in $SEEDS; do
   gtsjax eval "$OUT/seed$s" --json > "$OUT/seed$s.eval.json"
   # The snapshot of the fastest clean training-evaluation lap, re-evaluated from 4 other starts.

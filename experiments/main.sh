@@ -12,8 +12,9 @@ python -m pip install -q -e .
 OUT=${OUT:-runs/main}
 MINUTES=${MINUTES:-30}
 # Stage-1 SAC (racing reward, no opponents) with the CPU preset for $MINUTES minutes of training,
-# then the evaluation: best flying lap against the built-in AI and the QSS lap.
-gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" "$@"
+# then the evaluation: best flying lap against the built-in AI and the QSS lap. A second run into
+# the same $OUT is refused (nothing lost): OVERWRITE=1 replaces it, --resume continues it.
+gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" ${OVERWRITE:+--overwrite} "$@"
 gtsjax eval "$OUT" --json
 # The snapshot of the fastest clean lap of the training evaluations (if one was driven), evaluated
 # from other starts: the policy that the learning target is about (docs/results.md).

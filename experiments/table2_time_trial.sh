@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Table II analogue: single-car time trial on expressway. SAC and TD3 (stage 1, cpu preset) vs
 # the built-in AI and the QSS lap. Usage: experiments/table2_time_trial.sh [minutes] [preset]
+# A rerun refuses the runs already in runs/table2; OVERWRITE=1 replaces them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 MIN=${1:-30}; PRESET=${2:-cpu}
 for algo in sac td3; do
-  gtsjax train --preset "$PRESET" --algo "$algo" --out "runs/table2/$algo" --minutes "$MIN" --no-progress
+  gtsjax train --preset "$PRESET" --algo "$algo" --out "runs/table2/$algo" --minutes "$MIN" --no-progress ${OVERWRITE:+--overwrite}
   gtsjax eval "runs/table2/$algo" --json > "runs/table2/$algo.eval.json"
 done
 python experiments/summarise.py table2 runs/table2

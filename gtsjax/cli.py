@@ -50,6 +50,10 @@ def _load_track(args):
 
 
 def cmd_bench(args):
+    check_count("--chunk", args.chunk)
+    check_count("--repeats", args.repeats)
+    if not 1 <= args.car_steps < 1e15:  # NaN fails too
+        raise UserError(f"--car-steps: expected a number of car-steps in [1, 1e15), got {args.car_steps}")
     if args.what == "sim":
         from gtsjax.devices import cpu_cores, request_cpu_devices
 

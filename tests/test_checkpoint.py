@@ -154,3 +154,32 @@ def test_no_pickle_in_file(tmp_path):
     n = int.from_bytes(p.read_bytes()[:8], "little")
     header = json.loads(p.read_bytes()[8 : 8 + n])  # plain JSON header, safetensors format
     assert "__metadata__" in header
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("hidden", 5, "a list of positive integers"),
+    ("hidden", ["a"], "a list of positive integers"),
+    ("algo", "ppo", "'sac' or 'td3'"),
+    ("action_scale", [1.0], "a list of 2 finite numbers"),
+    ("config", {"substeps": None}, "an integer >= 1"),
+    ("config", {"wall_friction": -1}, "null or a finite number >= 0"),
+])
+def test_a_policy_whose_metadata_has_the_wrong_types_gives_one_error_naming_file_and_field(
+        tmp_path, field, value, expected):
+    # Was a bare TypeError / KeyError from the template or the evaluation's physics.
+    import jax
+
+    from gtsjax.rl import networks as nets
+    from gtsjax.rl.policy import load_policy, save_policy
+    from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+    meta = {"algo": "sac", "hidden": [4, 4], "action_scale": [0.5, 1.0], "config": {"substeps": 5}}
+    actor = nets.actor_init(jax.random.key(0), OBS_DIM, 2, (4, 4))
+    path = save_policy(tmp_path, actor, ObsNormalizer.identity(), meta)
+    load_policy(tmp_path)  # the good one loads
+    save_policy(tmp_path, actor, ObsNormalizer.identity(), dict(meta, **{field: value}))
+    import re
+
+    with pytest.raises(ck.CheckpointError, match=f"{re.escape(str(path))}: metadata field '{field}.*"
+                                                  f"expected {re.escape(expected)}"):
+        load_policy(tmp_path)

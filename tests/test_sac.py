@@ -498,6 +498,7 @@ def test_second_call_does_not_recompile():
         assert sac.sac_update._cache_size() == n0
         n1 = sac.sac_act._cache_size()
         sac.sac_act(jax.random.key(0), s, b.obs, False)
+        assert sac.sac_act._cache_size() == n1  # a traced flag: the other value compiles nothing
         sac.sac_act(jax.random.key(0), s.actor_params, b.obs, jnp.array(True))
         assert sac.sac_act._cache_size() <= n1 + 1  # params-only call is another input structure
 

@@ -222,3 +222,15 @@ def test_bench_sim_default_substeps_are_the_envs():
     # unset on the command line (no jax import for --help), so bench_sim's default applies: the env's
     assert build_parser().parse_args(["bench", "sim"]).substeps is None
     assert inspect.signature(bench_sim).parameters["substeps"].default == Env.substeps
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--chunk", "0"], "--chunk: expected a count >= 1, got 0"),  # was a ZeroDivisionError
+    (["--repeats", "0"], "--repeats: expected a count >= 1, got 0"),
+    (["--car-steps", "nan"], "--car-steps: expected a number of car-steps in [1, 1e15), got nan"),
+])
+def test_bench_rejects_bad_chunk_repeats_and_car_steps_in_one_line(capsys, argv, msg):
+    from gtsjax.cli import main
+
+    assert main(["bench", "fuzz", "--json", *argv]) == 2
+    assert capsys.readouterr().err.strip() == f"gtsjax: error: {msg}"

@@ -170,7 +170,14 @@ def test_per_action_temperatures_train_log_and_resume(tmp_path):
 @pytest.mark.parametrize("argv, msg", [
     (["--c-w-after", "oops"], "must be N:W"),
     (["--c-w-after", "0:0.02"], "need 0 < N"),
-    (["--c-w", "-1"], "--c-w must be >= 0"),
+    (["--c-w", "-1"], "--c-w must be a finite number >= 0"),
+    (["--c-w", "inf"], "--c-w must be a finite number >= 0"),  # inf * no contact = NaN rewards
+    (["--c-w", "1e39"], "--c-w must be a finite number >= 0"),  # beyond float32
+    (["--c-w-after", "100:inf"], "a finite W >= 0"),
+    (["--minutes", "nan"], "--minutes must be a finite number > 0"),  # the limit never fired
+    (["--minutes", "0"], "--minutes must be a finite number > 0"),
+    (["--resume", "--overwrite"], "give one"),
+    (["--seed", str(2**64)], "--seed must fit a 64-bit signed integer"),
     (["--c-w", "0.01", "--curriculum", "agent3"], "sets the stage-1 weight"),
     (["--target-entropy", "-4", "--algo", "td3"], "SAC setting"),
     (["--target-entropy", "nan"], "finite number"),
@@ -190,6 +197,42 @@ def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, ca
     assert main(["train", "--preset", "smoke", "--out", str(tmp_path / "r"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and msg in err
+
+
+def test_a_folder_holding_a_run_is_refused_without_resume_or_overwrite_and_overwrite_starts_afresh(tmp_path):
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    cfg = dataclasses.replace(TINY, eval_every_chunks=0)
+    track = get_track("procedural:1")
+    run = lambda **kw: train(cfg, track, tmp_path, progress=False, log=lambda *a: None, max_chunks=1, **kw)
+    run()
+    before = _leaves(tmp_path / "checkpoint.safetensors")
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(checkpoint.CheckpointError, match="holds a training run .* --resume .* --overwrite"):
+        run()
+    after = _leaves(tmp_path / "checkpoint.safetensors")
+    assert all(np.array_equal(before[k], after[k]) for k in before)  # nothing lost
+    (tmp_path / "policy_best_clean.safetensors").write_bytes(b"stale")  # as an earlier run leaves it
+    train(cfg, track, tmp_path, progress=False, log=lambda *a: None, max_chunks=2, overwrite=True)
+    assert checkpoint.read_metadata(tmp_path / "checkpoint.safetensors")["transitions"] == 160
+    assert not (tmp_path / "policy_best_clean.safetensors").exists()  # not the new run's
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # only the run's own files go
+    rows = list(__import__("csv").DictReader(open(tmp_path / "metrics.csv")))
+    assert [r["chunk"] for r in rows] == ["1", "2"]
+
+
+def test_resume_names_a_metrics_csv_it_cannot_read(tmp_path):
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    cfg = dataclasses.replace(TINY, eval_every_chunks=0)
+    track = get_track("procedural:1")
+    train(cfg, track, tmp_path, progress=False, log=lambda *a: None, max_chunks=1)
+    (tmp_path / "metrics.csv").write_text("chunk,stage\n1,stage1\nx,stage1\n")
+    with pytest.raises(checkpoint.CheckpointError, match=r"metrics.csv: line 3: field 'chunk' is 'x'"):
+        train(cfg, track, tmp_path, progress=False, log=lambda *a: None, resume=True)
+    assert (tmp_path / "metrics.csv").read_text() == "chunk,stage\n1,stage1\nx,stage1\n"  # untouched
 
 
 def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):

@@ -15,6 +15,9 @@ def register(sub):
     _track_args(t, "expressway")
     t.add_argument("--out", required=True, help="run directory")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.safetensors")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace the run in --out (its checkpoint, policies, metrics, tb/); without it "
+                        "and --resume, a folder that holds a run is refused")
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
@@ -75,8 +78,8 @@ def _positive(args, *names):
 
     for n in names:
         v = getattr(args, n)
-        if v is not None and v <= 0:
-            raise UserError(f"--{n.replace('_', '-')} must be > 0, got {v}")
+        if v is not None and not (v > 0 and math.isfinite(v)):  # NaN fails every comparison
+            raise UserError(f"--{n.replace('_', '-')} must be a finite number > 0, got {v}")
 
 
 def parse_target_entropy(text: str) -> float | tuple[float, ...]:
@@ -105,6 +108,8 @@ def _cfg(args):
     if args.algo:
         over["algo"] = args.algo
     if args.seed is not None:
+        if not -2**63 <= args.seed < 2**63:  # what jax.random.key takes (int64)
+            raise UserError(f"--seed must fit a 64-bit signed integer, got {args.seed}")
         over["seed"] = args.seed
     if args.total_steps is not None:
         over["total_steps"] = args.total_steps
@@ -146,6 +151,13 @@ def _cfg(args):
     return dataclasses.replace(cfg, **over)
 
 
+def _weight_ok(w: float) -> bool:
+    """A reward weight the float32 reward can carry: finite and >= 0 (inf * 0 contact = NaN)."""
+    import numpy as np
+
+    return 0 <= w <= float(np.finfo(np.float32).max)  # False for NaN and inf
+
+
 def _wall_weight_stages(args, cfg):
     """Stage-1 stages from --c-w / --c-w-after, or None when neither is given."""
     total = cfg.total_steps
@@ -160,8 +172,8 @@ def _wall_weight_stages(args, cfg):
     if args.curriculum != "none":
         raise UserError("--c-w / --c-w-after: each sets the stage-1 weight; a --curriculum carries "
                         "the paper's weights")
-    if args.c_w is not None and not args.c_w >= 0:
-        raise UserError(f"--c-w must be >= 0, got {args.c_w}")
+    if args.c_w is not None and not _weight_ok(args.c_w):
+        raise UserError(f"--c-w must be a finite number >= 0, got {args.c_w}")
     first = stage1_only(cfg)  # the preset's c_w unless --c-w
     if args.c_w is not None:
         first = dataclasses.replace(first, c_w=args.c_w)
@@ -172,8 +184,9 @@ def _wall_weight_stages(args, cfg):
         n_after, w_after = int(n_s), float(w_s)
     except ValueError:
         raise UserError(f"--c-w-after must be N:W (transitions:weight), got {args.c_w_after!r}") from None
-    if not (0 < n_after < total and w_after >= 0):
-        raise UserError(f"--c-w-after: need 0 < N < total steps ({total}) and W >= 0, got {args.c_w_after}")
+    if not (0 < n_after < total and _weight_ok(w_after)):
+        raise UserError(f"--c-w-after: need 0 < N < total steps ({total}) and a finite W >= 0, "
+                        f"got {args.c_w_after}")
     # The late stage is the first with another weight; every other field (the margin too) carries over.
     return [dataclasses.replace(first, transitions=n_after),
             dataclasses.replace(first, name="stage1-late", transitions=total - n_after, c_w=w_after,
@@ -181,6 +194,7 @@ def _wall_weight_stages(args, cfg):
 
 
 def cmd_train(args):
+    from gtsjax.cli import UserError
     from gtsjax.curriculum import paper_curriculum, standard_sac
     from gtsjax.rl.loop import train
     from gtsjax.track import get_track
@@ -198,7 +212,10 @@ def cmd_train(args):
     elif args.curriculum in ("agent2", "agent3"):
         stages = paper_curriculum(third, third, cfg.total_steps - 2 * third, agent=int(args.curriculum[-1]))
     stages = _wall_weight_stages(args, cfg) or stages
+    if args.resume and args.overwrite:
+        raise UserError("--resume continues the run in --out and --overwrite replaces it: give one")
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
+                    overwrite=args.overwrite,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
     print(json.dumps(summary))

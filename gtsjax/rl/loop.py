@@ -17,7 +17,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import io
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -29,7 +31,7 @@ from gtsjax import atomic
 from gtsjax.curriculum import Stage, stage_params
 from gtsjax.evaluation import time_trial
 from gtsjax.rl import checkpoint
-from gtsjax.rl.policy import make_policy_apply, save_policy
+from gtsjax.rl.policy import POLICY_FILE, make_policy_apply, save_policy
 from gtsjax.rl.train import LEGACY_SUBSTEPS, TrainConfig, Trainer, TrainState, make_env
 
 CKPT = "checkpoint.safetensors"
@@ -84,15 +86,29 @@ def stage1_only(cfg: TrainConfig) -> Stage:
                  wall_margin=cfg.stage1_wall_margin)
 
 
+#: What a run writes into its folder (`overwrite` removes these and nothing else).
+RUN_FILES = (CKPT, POLICY_FILE, BEST_CLEAN, "config.json", "metrics.csv", "eval.json")
+
+
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
           max_chunks: int | None = None, log=print, time_limit_s: float | None = None,
-          track_spec: str | None = None) -> dict:
+          track_spec: str | None = None, overwrite: bool = False) -> dict:
     """Train per `stages` (default: one racing stage of cfg.total_steps) and return a summary.
 
     `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
     wall-clock training time. Everything is saved so that `resume=True` continues bit-exactly.
+    A folder that already holds a run is neither resumed nor replaced unless asked: without
+    `resume` it needs `overwrite`, which first removes that run's files (`RUN_FILES`, tb/).
     """
     out = Path(out_dir)
+    if not resume and any((out / f).exists() for f in (CKPT, POLICY_FILE)):
+        if not overwrite:
+            raise checkpoint.CheckpointError(
+                f"{out}: holds a training run ({CKPT} / {POLICY_FILE}); pass --resume to continue it, "
+                "--overwrite to replace it, or choose another --out")
+        for f in RUN_FILES:
+            (out / f).unlink(missing_ok=True)
+        shutil.rmtree(out / "tb", ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     stages = list(stages) if stages else [stage1_only(cfg)]
     total = sum(s.transitions for s in stages)
@@ -163,13 +179,14 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
               "alpha_throttle",
               "skipped_updates", "eval_lap_s", "eval_wall_s", "eval_clean_lap_s"]
     if not new_csv:
-        # Rows written after the checkpoint was saved are re-run now: drop them (no duplicates).
-        with open(csv_path, newline="") as f:
-            kept = [r for r in csv.DictReader(f) if int(r["chunk"]) <= int(ts.chunk)]
-        with open(csv_path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            w.writerows({k: r.get(k) for k in fields} for r in kept)
+        # Rows written after the checkpoint was saved are re-run now: drop them (no duplicates),
+        # rewriting the file atomically so that a kill here loses none of it.
+        kept = _rows_up_to(csv_path, int(ts.chunk))
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=fields)
+        w.writeheader()
+        w.writerows({k: r.get(k) for k in fields} for r in kept)
+        atomic.write_text(csv_path, buf.getvalue())
     csv_f = open(csv_path, "w" if new_csv else "a", newline="")
     writer = csv.DictWriter(csv_f, fieldnames=fields)
     if new_csv:
@@ -253,6 +270,23 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     summary.update({"transitions": int(ts.transitions), "chunks": int(ts.chunk),
                     "elapsed_s": round(elapsed, 1), "last_eval": last_eval})
     return summary
+
+
+def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
+    """The rows of a run's metrics.csv whose `chunk` is <= chunk; a clear error for a bad file."""
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    kept = []
+    for line, r in enumerate(rows, start=2):
+        try:
+            c = int(r["chunk"])
+        except (KeyError, TypeError, ValueError):
+            raise checkpoint.CheckpointError(
+                f"{csv_path}: line {line}: field 'chunk' is {r.get('chunk')!r}; expected an integer "
+                "(move the file away to resume without it)") from None
+        if c <= chunk:
+            kept.append(r)
+    return kept
 
 
 def _pparams(ts: TrainState):

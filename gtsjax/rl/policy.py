@@ -40,11 +40,41 @@ def load_policy(run_dir):
     if not path.exists():
         raise checkpoint.CheckpointError(f"{path}: no trained policy here (expected {POLICY_FILE})")
     meta = checkpoint.read_metadata(path)
+    _check_meta(path, meta)
+    tree = checkpoint.restore(path, _template(meta))
+    return make_policy_apply(meta["algo"], tuple(meta["action_scale"])), tree, meta
+
+
+def _check_meta(path, meta) -> None:
+    """One CheckpointError naming the file and the field for metadata a policy cannot be built from."""
+    import math
+
+    def bad(field, value, expected):
+        raise checkpoint.CheckpointError(f"{path}: metadata field {field!r} is {value!r}; expected {expected}")
+
+    if not isinstance(meta, dict):
+        bad("<root>", type(meta).__name__, "a JSON object")
     for field in ("algo", "hidden", "action_scale"):
         if field not in meta:
             raise checkpoint.CheckpointError(f"{path}: metadata lacks the field {field!r}")
-    tree = checkpoint.restore(path, _template(meta))
-    return make_policy_apply(meta["algo"], tuple(meta["action_scale"])), tree, meta
+    if meta["algo"] not in ("sac", "td3"):
+        bad("algo", meta["algo"], "'sac' or 'td3'")
+    h = meta["hidden"]
+    if not (isinstance(h, list) and h and all(type(x) is int and x > 0 for x in h)):
+        bad("hidden", h, "a list of positive integers")
+    a = meta["action_scale"]
+    if not (isinstance(a, list) and len(a) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in a)):
+        bad("action_scale", a, "a list of 2 finite numbers")
+    cfg = meta.get("config")
+    if isinstance(cfg, dict):  # what evaluation reads from it (trained_substeps, trained_vehicle)
+        n = cfg.get("substeps", 1)
+        if not (type(n) is int and n >= 1):
+            bad("config.substeps", n, "an integer >= 1")
+        mu = cfg.get("wall_friction")
+        if mu is not None and not (isinstance(mu, (int, float)) and not isinstance(mu, bool)
+                                   and math.isfinite(mu) and mu >= 0):
+            bad("config.wall_friction", mu, "null or a finite number >= 0")
 
 
 _APPLY_CACHE: dict = {}
