@@ -18,15 +18,25 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
+OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 MIN=${1:-30}; shift || true
 SEEDS=${*:-0 1 2}
 OUT=${OUT:-runs/learning}
 mkdir -p "$OUT"
+# Every seed's folder checked before any run starts or any log is rewritten (gtsjax train would
+# refuse too, but only after its log had been truncated).
 for s in $SEEDS; do
+  if [ -z "$OW" ] && [ -e "$OUT/seed$s" ] && [ -n "$(ls -A "$OUT/seed$s")" ]; then
+    echo "learning.sh: $OUT/seed$s holds a run; OVERWRITE=1 replaces it, OUT=<dir> writes elsewhere" >&2
+    exit 1
+  fi
+done
+for s in $SEEDS; do
+  rm -f "$OUT/seed$s.eval.json" "$OUT/seed$s.best_clean.eval.json"  # the replaced run's, if any
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
     ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} \
-    --minutes "$MIN" --no-progress ${OVERWRITE:+--overwrite} > "$OUT/seed$s.log" 2>&1 &
+    --minutes "$MIN" --no-progress $OW > "$OUT/seed$s.log" 2>&1 &
   if [ -n "${SEQUENTIAL:-}" ]; then wait $! || failed=1; else pids="${pids:-} $!"; fi
 done
 # A failed run (e.g. its folder already held one) must not let the old run's files be evaluated.

@@ -5,7 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
+OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 N=${1:-1000000}; PRESET=${2:-cpu}
-gtsjax train --preset "$PRESET" --curriculum agent1 --total-steps "$N" --out runs/fig3/curriculum --no-progress ${OVERWRITE:+--overwrite}
-gtsjax train --preset "$PRESET" --curriculum standard --total-steps "$N" --out runs/fig3/standard --no-progress ${OVERWRITE:+--overwrite}
+gtsjax train --preset "$PRESET" --curriculum agent1 --total-steps "$N" --out runs/fig3/curriculum --no-progress $OW
+gtsjax train --preset "$PRESET" --curriculum standard --total-steps "$N" --out runs/fig3/standard --no-progress $OW
 python experiments/plot_curves.py runs/fig3/curriculum runs/fig3/standard --out runs/fig3/learning_curves.png

@@ -6,9 +6,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
+OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 N=${1:-1500000}; PRESET=${2:-cpu}
 for agent in agent1 agent2 agent3; do
-  gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --out "runs/fig45/$agent" --no-progress ${OVERWRITE:+--overwrite}
+  gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --out "runs/fig45/$agent" --no-progress $OW
   for sc in A B; do
     gtsjax eval "runs/fig45/$agent" --scenario "$sc" --runs 10 --json > "runs/fig45/$agent.$sc.json"
   done

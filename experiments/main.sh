@@ -7,6 +7,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 . .venv/bin/activate
+OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 python -m pip install -q --upgrade pip >/dev/null
 python -m pip install -q -e .
 OUT=${OUT:-runs/main}
@@ -14,7 +15,7 @@ MINUTES=${MINUTES:-30}
 # Stage-1 SAC (racing reward, no opponents) with the CPU preset for $MINUTES minutes of training,
 # then the evaluation: best flying lap against the built-in AI and the QSS lap. A second run into
 # the same $OUT is refused (nothing lost): OVERWRITE=1 replaces it, --resume continues it.
-gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" ${OVERWRITE:+--overwrite} "$@"
+gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" $OW "$@"
 gtsjax eval "$OUT" --json
 # The snapshot of the fastest clean lap of the training evaluations (if one was driven), evaluated
 # from other starts: the policy that the learning target is about (docs/results.md).

@@ -5,9 +5,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
+OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 MIN=${1:-30}; PRESET=${2:-cpu}
 for algo in sac td3; do
-  gtsjax train --preset "$PRESET" --algo "$algo" --out "runs/table2/$algo" --minutes "$MIN" --no-progress ${OVERWRITE:+--overwrite}
+  gtsjax train --preset "$PRESET" --algo "$algo" --out "runs/table2/$algo" --minutes "$MIN" --no-progress $OW
   gtsjax eval "runs/table2/$algo" --json > "runs/table2/$algo.eval.json"
 done
 python experiments/summarise.py table2 runs/table2

@@ -89,8 +89,9 @@ def cmd_bench(args):
     elif args.what == "sac":
         from gtsjax.rl.bench import bench_replay_insert, bench_sac
 
-        # The insert first, before the SAC runs allocate: a 0.03-0.05 ms call is sensitive to
-        # the process's state (one run after the SAC benchmark read 0.19 ms; docs/benchmarks.md).
+        # The insert first, before the SAC runs allocate: a call of 0.03-0.12 ms (by host) is
+        # sensitive to the process's state (one run after the SAC benchmark read 0.19 ms;
+        # docs/benchmarks.md).
         insert = {"impl": "replay_insert", "capacity": 1_000_000, "rows": 80,
                   **{k: round(float(v), 4) for k, v in bench_replay_insert().items()}}
         rows = bench_sac() + [insert]

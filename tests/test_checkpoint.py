@@ -160,7 +160,9 @@ def test_no_pickle_in_file(tmp_path):
     ("hidden", 5, "a list of positive integers"),
     ("hidden", ["a"], "a list of positive integers"),
     ("algo", "ppo", "'sac' or 'td3'"),
-    ("action_scale", [1.0], "a list of 2 finite numbers"),
+    ("action_scale", [1.0], "a list of 2 finite numbers > 0"),
+    ("action_scale", [0.5, 0.0], "a list of 2 finite numbers > 0"),
+    ("config", [1], "a JSON object"),
     ("config", {"substeps": None}, "an integer >= 1"),
     ("config", {"wall_friction": -1}, "null or a finite number >= 0"),
 ])

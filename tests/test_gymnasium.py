@@ -68,7 +68,11 @@ def test_vector_env_is_the_core_step_for_step(venv):
         np.testing.assert_array_equal(obs, np.asarray(o2))
         np.testing.assert_array_equal(rew, np.asarray(r2))
         np.testing.assert_array_equal(trunc, np.asarray(tr2))
-        np.testing.assert_array_equal(info["final_obs"], np.asarray(i2["final_obs"]))
+        for i, d in enumerate(tr2):
+            if d:
+                np.testing.assert_array_equal(info["final_obs"][i], np.asarray(i2["final_obs"][i]))
+            else:
+                assert info["final_obs"][i] is None
 
 
 def test_vector_env_same_step_autoreset_gives_final_obs_and_a_fresh_start(venv):
@@ -82,17 +86,40 @@ def test_vector_env_same_step_autoreset_gives_final_obs_and_a_fresh_start(venv):
     # the returned observation is a fresh start's (the episode clock restarted), not the final one
     assert np.all(np.asarray(venv.world.state.t) == 0)
     assert all(not np.array_equal(f, o) for f, o in zip(info["final_obs"], obs))
-    assert all(info["_" + k].all() for k in ("speed", "rho_w"))
-    np.testing.assert_array_equal(info["_lap_time"], ~np.isnan(info["lap_time"]))  # no lap in 3 steps
-    assert not info["_lap_time"].any()
+    assert info["final_obs"].dtype == object and obs.flags.writeable
+    np.testing.assert_array_equal(info["n_nonfinite_actions"], [0, 0, 0])
+
+
+def test_vector_env_counts_nonfinite_actions_per_car_and_works_under_info_wrappers(venv):
+    from gymnasium.wrappers.vector import DictInfoToList, RecordEpisodeStatistics
+
+    w = DictInfoToList(RecordEpisodeStatistics(venv))  # needs every info entry per car
+    w.reset(seed=0)
+    a = np.zeros((3, 2), np.float32)
+    a[1] = np.nan
+    for _ in range(3):  # to the SAME_STEP reset
+        obs, rew, term, trunc, infos = w.step(a)
+    assert [i["n_nonfinite_actions"] for i in infos] == [0, 2, 0]
+    assert all("episode" in i and i["final_obs"].shape == (96,) for i in infos)
+    infos[0]["final_obs"][0] = 1.0  # writable, as wrappers that transform it need
 
 
 def test_single_env_returns_the_finishing_observation_at_truncation(env):
     env.reset(seed=1)
+    key = _key_from(np_random(1)[0])
+    k, key = jax.random.split(key)
+    core, params = env.world.core, env.world.params
+    state, _ = jax.jit(core.reset)(k, params)
+    a = np.array([0.0, 1.0], np.float32)
     for i in range(5):
-        obs, rew, term, trunc, info = env.step(np.array([0.0, 1.0], np.float32))
+        obs, rew, term, trunc, info = env.step(a)
         assert trunc == (i == 4) and not term and isinstance(rew, float)
-    assert "final_obs" not in info and obs[0] > 1.0  # moving, not the fresh start's
+        key, k = jax.random.split(key)
+        state, fresh, *_, i2 = jax.jit(core.step)(k, state, jnp.asarray(a[None]), params)
+    # at truncation: the observation the car finished with, not the core's fresh start
+    np.testing.assert_array_equal(obs, np.asarray(i2["final_obs"][0]))
+    assert not np.array_equal(obs, np.asarray(fresh[0]))
+    assert "final_obs" not in info
     assert "lap_time" not in info and isinstance(info["speed"], float)  # no lap completed
     assert env.observation_space.contains(obs)
 

@@ -220,6 +220,14 @@ def test_a_folder_holding_a_run_is_refused_without_resume_or_overwrite_and_overw
     assert (tmp_path / "notes.txt").read_text() == "mine"  # only the run's own files go
     rows = list(__import__("csv").DictReader(open(tmp_path / "metrics.csv")))
     assert [r["chunk"] for r in rows] == ["1", "2"]
+    # a run killed before its first save leaves config.json / tb/ only: still a run's folder
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "config.json").write_text("{}")
+    with pytest.raises(checkpoint.CheckpointError, match=r"holds a training run \(config.json\)"):
+        train(cfg, track, killed, progress=False, log=lambda *a: None, max_chunks=1)
+    with pytest.raises(ValueError, match="give one"):
+        train(cfg, track, killed, progress=False, log=lambda *a: None, resume=True, overwrite=True)
 
 
 def test_resume_names_a_metrics_csv_it_cannot_read(tmp_path):

@@ -65,7 +65,8 @@ def _key_from(np_random: np.random.Generator) -> jax.Array:
 
 
 def _np_info(info: dict) -> dict:
-    return {k: np.asarray(v) for k, v in info.items()}
+    """Writable numpy copies (wrappers may write into them; jax's own buffers are read-only)."""
+    return {k: np.array(v) for k, v in info.items()}
 
 
 class _World:
@@ -91,7 +92,10 @@ class _World:
         a = jnp.asarray(np.asarray(action, np.float32).reshape(self.core.n_groups, 2))
         self.key, k = jax.random.split(self.key)
         self.state, obs, rew, term, trunc, info = self._step(k, self.state, a, self.params)
-        return np.asarray(obs), np.asarray(rew, np.float32), np.asarray(term), np.asarray(trunc), _np_info(info)
+        info = _np_info(info)
+        # per car, from the actions as given (the core counts them over the whole batch)
+        info["n_nonfinite_actions"] = np.sum(~np.isfinite(np.asarray(action, np.float32).reshape(-1, 2)), -1)
+        return np.array(obs), np.array(rew, np.float32), np.array(term), np.array(trunc), info
 
 
 class GtsEnv(gymnasium.Env):
@@ -144,12 +148,21 @@ class GtsVectorEnv(VectorEnv):
     def step(self, actions):
         obs, rew, term, trunc, info = self.world.step("GtsVectorEnv", actions)
         # Gymnasium's vector-info convention: every entry is per car, with its "_key" mask.
-        out = {k: v for k, v in info.items() if k != "n_nonfinite_actions"}
-        for k in list(out):
-            # A lap's entries exist for the cars that completed one this step (NaN elsewhere).
-            out["_" + k] = ~np.isnan(out[k]) if k in _LAP_KEYS else np.ones(self.num_envs, bool)
-        out["_final_obs"] = term | trunc
-        out["n_nonfinite_actions"] = int(info["n_nonfinite_actions"])
+        done = term | trunc
+        out = {}
+        for k, v in info.items():
+            if k == "final_obs":
+                # as SyncVectorEnv gives it: an object array, each finished car's observation, None
+                # for the others (wrappers such as TransformObservation write into it)
+                obj = np.empty(self.num_envs, dtype=object)
+                for i in np.flatnonzero(done):
+                    obj[i] = v[i]
+                v = obj
+                out["_final_obs"] = done
+            else:
+                # a lap's entries exist for the cars that completed one this step (NaN elsewhere)
+                out["_" + k] = ~np.isnan(v) if k in _LAP_KEYS else np.ones(self.num_envs, bool)
+            out[k] = v
         return obs, rew, term, trunc, out
 
 

@@ -97,18 +97,18 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
 
     `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
     wall-clock training time. Everything is saved so that `resume=True` continues bit-exactly.
-    A folder that already holds a run is neither resumed nor replaced unless asked: without
-    `resume` it needs `overwrite`, which first removes that run's files (`RUN_FILES`, tb/).
+    A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
+    replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
+    (and nothing else) once the new run is set up.
     """
     out = Path(out_dir)
-    if not resume and any((out / f).exists() for f in (CKPT, POLICY_FILE)):
-        if not overwrite:
-            raise checkpoint.CheckpointError(
-                f"{out}: holds a training run ({CKPT} / {POLICY_FILE}); pass --resume to continue it, "
-                "--overwrite to replace it, or choose another --out")
-        for f in RUN_FILES:
-            (out / f).unlink(missing_ok=True)
-        shutil.rmtree(out / "tb", ignore_errors=True)
+    if resume and overwrite:
+        raise ValueError("train: resume continues the run in out_dir and overwrite replaces it: give one")
+    held = [f for f in (*RUN_FILES, "tb") if (out / f).exists()]
+    if held and not resume and not overwrite:
+        raise checkpoint.CheckpointError(
+            f"{out}: holds a training run ({', '.join(held)}); pass --resume to continue it, "
+            "--overwrite to replace it, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     stages = list(stages) if stages else [stage1_only(cfg)]
     total = sum(s.transitions for s in stages)
@@ -167,21 +167,27 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     else:
         ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
         elapsed0 = 0.0
+    csv_path = out / "metrics.csv"
+    new_csv = not csv_path.exists() or not resume
+    # Read (and check) the old rows before anything in the folder changes.
+    kept = None if new_csv else _rows_up_to(csv_path, int(ts.chunk))
+    if overwrite:
+        # Only now, with the new run set up: a failure before this point leaves the old run whole.
+        for f in RUN_FILES:
+            (out / f).unlink(missing_ok=True)
+        shutil.rmtree(out / "tb", ignore_errors=True)
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
     from tensorboardX import SummaryWriter
 
     tb = SummaryWriter(str(out / "tb"))
-    csv_path = out / "metrics.csv"
-    new_csv = not csv_path.exists() or not resume
     fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
               "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss", "alpha_steer",
               "alpha_throttle",
               "skipped_updates", "eval_lap_s", "eval_wall_s", "eval_clean_lap_s"]
-    if not new_csv:
+    if kept is not None:
         # Rows written after the checkpoint was saved are re-run now: drop them (no duplicates),
         # rewriting the file atomically so that a kill here loses none of it.
-        kept = _rows_up_to(csv_path, int(ts.chunk))
         buf = io.StringIO(newline="")
         w = csv.DictWriter(buf, fieldnames=fields)
         w.writeheader()
@@ -274,18 +280,18 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
 
 def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
     """The rows of a run's metrics.csv whose `chunk` is <= chunk; a clear error for a bad file."""
-    with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
     kept = []
-    for line, r in enumerate(rows, start=2):
-        try:
-            c = int(r["chunk"])
-        except (KeyError, TypeError, ValueError):
-            raise checkpoint.CheckpointError(
-                f"{csv_path}: line {line}: field 'chunk' is {r.get('chunk')!r}; expected an integer "
-                "(move the file away to resume without it)") from None
-        if c <= chunk:
-            kept.append(r)
+    with open(csv_path, newline="") as f:
+        reader = csv.DictReader(f)
+        for r in reader:
+            try:
+                c = int(r["chunk"])
+            except (KeyError, TypeError, ValueError):
+                raise checkpoint.CheckpointError(
+                    f"{csv_path}: line {reader.line_num}: field 'chunk' is {r.get('chunk')!r}; expected "
+                    "an integer (move the file away to resume without it)") from None
+            if c <= chunk:
+                kept.append(r)
     return kept
 
 

@@ -62,18 +62,21 @@ def _check_meta(path, meta) -> None:
     h = meta["hidden"]
     if not (isinstance(h, list) and h and all(type(x) is int and x > 0 for x in h)):
         bad("hidden", h, "a list of positive integers")
+    def number(x) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
     a = meta["action_scale"]
-    if not (isinstance(a, list) and len(a) == 2
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in a)):
-        bad("action_scale", a, "a list of 2 finite numbers")
+    if not (isinstance(a, list) and len(a) == 2 and all(number(x) and x > 0 for x in a)):
+        bad("action_scale", a, "a list of 2 finite numbers > 0")
     cfg = meta.get("config")
-    if isinstance(cfg, dict):  # what evaluation reads from it (trained_substeps, trained_vehicle)
+    if cfg is not None and not isinstance(cfg, dict):
+        bad("config", type(cfg).__name__, "a JSON object")
+    if cfg:  # what evaluation reads from it (trained_substeps, trained_vehicle)
         n = cfg.get("substeps", 1)
         if not (type(n) is int and n >= 1):
             bad("config.substeps", n, "an integer >= 1")
         mu = cfg.get("wall_friction")
-        if mu is not None and not (isinstance(mu, (int, float)) and not isinstance(mu, bool)
-                                   and math.isfinite(mu) and mu >= 0):
+        if mu is not None and not (number(mu) and mu >= 0):
             bad("config.wall_friction", mu, "null or a finite number >= 0")
 
 
