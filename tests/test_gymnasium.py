@@ -87,6 +87,7 @@ def test_vector_env_same_step_autoreset_gives_final_obs_and_a_fresh_start(venv):
     assert np.all(np.asarray(venv.world.state.t) == 0)
     assert all(not np.array_equal(f, o) for f, o in zip(info["final_obs"], obs))
     assert info["final_obs"].dtype == object and obs.flags.writeable
+    assert not info["_lap_time"].any() and venv.reset(seed=0)[0].flags.writeable  # no lap in 3 steps
     np.testing.assert_array_equal(info["n_nonfinite_actions"], [0, 0, 0])
 
 

@@ -111,7 +111,7 @@ class GtsEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        return np.asarray(self.world.reset(self.np_random, seed is not None)[0]), {}
+        return np.array(self.world.reset(self.np_random, seed is not None)[0]), {}
 
     def step(self, action):
         obs, rew, term, trunc, info = self.world.step("GtsEnv", action)
@@ -143,7 +143,7 @@ class GtsVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        return np.asarray(self.world.reset(self.np_random, seed is not None)), {}
+        return np.array(self.world.reset(self.np_random, seed is not None)), {}
 
     def step(self, actions):
         obs, rew, term, trunc, info = self.world.step("GtsVectorEnv", actions)
@@ -153,7 +153,7 @@ class GtsVectorEnv(VectorEnv):
         for k, v in info.items():
             if k == "final_obs":
                 # as SyncVectorEnv gives it: an object array, each finished car's observation, None
-                # for the others (wrappers such as TransformObservation write into it)
+                # for the others
                 obj = np.empty(self.num_envs, dtype=object)
                 for i in np.flatnonzero(done):
                     obj[i] = v[i]
