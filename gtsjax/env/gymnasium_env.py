@@ -89,12 +89,12 @@ class _World:
         """The core's step outputs as numpy: (obs, reward, terminated, truncated, info)."""
         if self.state is None:
             raise RuntimeError(f"{who}.step before reset(): call reset() first")
-        a = jnp.asarray(np.asarray(action, np.float32).reshape(self.core.n_groups, 2))
+        a = np.asarray(action, np.float32).reshape(self.core.n_groups, 2)
         self.key, k = jax.random.split(self.key)
-        self.state, obs, rew, term, trunc, info = self._step(k, self.state, a, self.params)
+        self.state, obs, rew, term, trunc, info = self._step(k, self.state, jnp.asarray(a), self.params)
         info = _np_info(info)
         # per car, from the actions as given (the core counts them over the whole batch)
-        info["n_nonfinite_actions"] = np.sum(~np.isfinite(np.asarray(action, np.float32).reshape(-1, 2)), -1)
+        info["n_nonfinite_actions"] = np.sum(~np.isfinite(a), -1)
         return np.array(obs), np.array(rew, np.float32), np.array(term), np.array(trunc), info
 
 
@@ -117,9 +117,9 @@ class GtsEnv(gymnasium.Env):
         obs, rew, term, trunc, info = self.world.step("GtsEnv", action)
         # car 0's values as Python scalars; a lap's entries only on the step that completes one
         # (the core writes NaN otherwise, as the vector env's masks say)
-        info = {k: (v[0] if v.ndim else v) for k, v in info.items()}
-        info = {k: (v.item() if np.ndim(v) == 0 else v) for k, v in info.items()}
-        info = {k: v for k, v in info.items() if not (isinstance(v, float) and np.isnan(v))}
+        car0 = {k: v[0] for k, v in info.items()}  # every entry is per car
+        info = {k: (v.item() if v.ndim == 0 else v) for k, v in car0.items()
+                if not (v.ndim == 0 and np.isnan(v))}
         final = info.pop("final_obs")
         done = bool(term[0] | trunc[0])
         # The observation the car finished in, not the core's fresh start (Gymnasium's contract).

@@ -52,6 +52,9 @@ def _check_meta(path, meta) -> None:
     def bad(field, value, expected):
         raise checkpoint.CheckpointError(f"{path}: metadata field {field!r} is {value!r}; expected {expected}")
 
+    def number(x) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
     if not isinstance(meta, dict):
         bad("<root>", type(meta).__name__, "a JSON object")
     for field in ("algo", "hidden", "action_scale"):
@@ -62,9 +65,6 @@ def _check_meta(path, meta) -> None:
     h = meta["hidden"]
     if not (isinstance(h, list) and h and all(type(x) is int and x > 0 for x in h)):
         bad("hidden", h, "a list of positive integers")
-    def number(x) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
     a = meta["action_scale"]
     if not (isinstance(a, list) and len(a) == 2 and all(number(x) and x > 0 for x in a)):
         bad("action_scale", a, "a list of 2 finite numbers > 0")

@@ -12,6 +12,7 @@ RNG key and counters, so a checkpoint of it resumes bit-exactly.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -221,9 +222,9 @@ class Trainer:
         if cfg.algo == "sac":
             self._init, self._update, self._act = sac_init, sac_update_unjitted, sac_act
         else:
-            noise = self.lcfg.exploration_noise  # the config's, not td3_act's default
+            # the config's noise, not td3_act's default
             self._init, self._update = td3_init, td3_update_unjitted
-            self._act = lambda k, learner, obs, det: td3_act(k, learner, obs, det, noise)
+            self._act = functools.partial(td3_act, noise=self.lcfg.exploration_noise)
         self.run_chunk = jax.jit(self._chunk, donate_argnums=(0,))
 
     # ------------------------------------------------------------------ init
