@@ -845,12 +845,12 @@ def test_bench_sac_gives_one_row_per_matmul_dtype_with_the_issue_keys():
     assert [(r["matmul_dtype"], r["updates_per_call"]) for r in ours] == [
         ("float32", 1), ("bfloat16", 1), ("float32", 5), ("bfloat16", 5)]
     assert all(r["batch"] == 16 and r["updates_per_s"] > 0 for r in ours)
-    if not any(r["impl"] == "brax" for r in rows):  # brax is not a dependency of the project
-        assert not any(k.startswith("ratio") for r in rows for k in r)
-    else:  # the mixed row's ratio says that it is against brax's float32
-        assert "ratio_vs_brax" in ours[0] and "ratio_vs_brax_float32" in ours[1]
-        lo, mid, hi = ours[0]["ratio_vs_brax_windows"]
-        assert 0 < lo <= mid <= hi
+    # brax comes with the test extra, so its rows are there, side by side in the same run; the
+    # mixed row's ratio says that it is against brax's float32
+    assert [(r["batch"], r["updates_per_call"]) for r in rows if r["impl"] == "brax"] == [(16, 1), (16, 5)]
+    assert "ratio_vs_brax" in ours[0] and "ratio_vs_brax_float32" in ours[1]
+    lo, mid, hi = ours[0]["ratio_vs_brax_windows"]
+    assert 0 < lo <= mid <= hi
 
 
 def test_window_ratios_take_each_round_apart_and_interleaving_times_every_step():

@@ -259,10 +259,32 @@ class Env:
           action: (G, 2) ego actions; clipped to range, NaN/inf replaced by 0 (counted in info).
         Returns:
           (state, obs (G, 96), reward (G,), terminated (G,), truncated (G,), info dict).
+          A finished group's state and obs are already its fresh start; info["final_obs"] is the
+          observation it finished with.
+        """
+        k_drv, k_reset = jax.random.split(key)
+        new_state, obs, reward, terminated, truncated, info = self.transition(k_drv, state, action, params)
+        done = truncated | terminated
+
+        def do_reset(ns):
+            fresh = self._reset_state(k_reset, params)
+            merged = jax.tree_util.tree_map(
+                lambda f, o: jnp.where(done.reshape(done.shape + (1,) * (f.ndim - 1)), f, o), fresh, ns)
+            # a fresh start has no acceleration yet; the other groups' rows are discarded below
+            obs_r = self._observe(merged, params, jnp.zeros((self.n_groups, 2)))
+            return merged, jnp.where(done[:, None], obs_r, obs)
+
+        new_state, obs = jax.lax.cond(jnp.any(done), do_reset, lambda ns: (ns, obs), new_state)
+        return new_state, obs, reward, terminated, truncated, info
+
+    def transition(self, key, state: WorldState, action, params: EnvParams):
+        """`step` without the auto-reset: the state and obs after the step for every group, done
+        or not (`truncated` still says who reached `params.max_steps`). For callers that reset
+        by themselves (the brax adapter, whose wrappers own episodes): under `vmap`, `step`'s
+        reset branch would run on every step. `key` drives the opponents only.
         """
         G, C = self.n_groups, self.n_cars
         tr, vp = params.track, params.vehicle
-        k_drv, k_reset = jax.random.split(key)
         action = jnp.asarray(action, jnp.float32).reshape(G, 2)
         finite = jnp.isfinite(action)
         n_bad = jnp.sum(~finite)
@@ -270,7 +292,7 @@ class Env:
         ego_cmd = jnp.stack([jnp.clip(action[:, 0], -vp.max_steer, vp.max_steer),
                              jnp.clip(action[:, 1], -1.0, 1.0)], -1)
         if C > 1:
-            opp_cmd = self.driver(k_drv, state, params)[:, 1:]
+            opp_cmd = self.driver(key, state, params)[:, 1:]
             opp_cmd = jnp.where(jnp.isfinite(opp_cmd), opp_cmd, 0.0)
             cmd = jnp.concatenate([ego_cmd[:, None], opp_cmd], axis=1)
         else:
@@ -351,7 +373,6 @@ class Env:
 
         truncated = new_state.t >= params.max_steps
         terminated = jnp.zeros(G, bool)
-        done = truncated | terminated
         info = {
             "final_obs": obs,
             "n_nonfinite_actions": n_bad,
@@ -369,15 +390,6 @@ class Env:
             "lap_wall_time": jnp.where(done_lap[:, 0], lap_wall[:, 0], jnp.nan),
             "episode_progress": new_state.progress[:, 0],
         }
-
-        def do_reset(ns):
-            fresh = self._reset_state(k_reset, params)
-            merged = jax.tree_util.tree_map(
-                lambda f, o: jnp.where(done.reshape(done.shape + (1,) * (f.ndim - 1)), f, o), fresh, ns)
-            obs_r = self._observe(merged, params, jnp.where(done[:, None], 0.0, acc_b))
-            return merged, jnp.where(done[:, None], obs_r, obs)
-
-        new_state, obs = jax.lax.cond(jnp.any(done), do_reset, lambda ns: (ns, obs), new_state)
         return new_state, obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ observation

@@ -76,16 +76,16 @@ def _ours_step(batch_size: int, matmul_dtype: str = "float32", per_call: int = 1
 
 def _brax_sgd_step(batch_size: int):
     """brax's SAC sgd_step on our sizes, or ImportError when brax is missing."""
-    if not hasattr(jax, "device_put_replicated"):  # removed from jax 0.10; brax 0.14 still calls it
-        def device_put_replicated(x, devices):
-            return jax.tree.map(lambda a: jax.device_put(jnp.stack([a] * len(devices)), devices[0]), x)
-        jax.device_put_replicated = device_put_replicated
     import optax
-    from brax.training import gradients
-    from brax.training import types as btypes
-    from brax.training.acme import running_statistics, specs
-    from brax.training.agents.sac import losses as sac_losses
-    from brax.training.agents.sac import networks as sac_networks
+
+    from gtsjax.env.brax_env import quiet_stdout  # brax's jax 0.10 shim comes with it
+
+    with quiet_stdout():
+        from brax.training import gradients
+        from brax.training import types as btypes
+        from brax.training.acme import running_statistics, specs
+        from brax.training.agents.sac import losses as sac_losses
+        from brax.training.agents.sac import networks as sac_networks
 
     net = sac_networks.make_sac_networks(OBS_DIM, ACT_DIM, hidden_layer_sizes=HIDDEN)
     alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
