@@ -97,17 +97,40 @@ def test_fresh_start_wrapper_gives_a_finished_env_a_new_random_start(env):
     s3 = step(s2, a)
     np.testing.assert_array_equal(s3.done, [0.0, 0.0])
     np.testing.assert_array_equal(s3.info["steps"], [1.0, 1.0])
+    # one env done, one not: only the finished one restarts, the other steps on untouched
+    s4 = step(s3.replace(info={**s3.info, "steps": jnp.array([1.0, 0.0])}), a)
+    np.testing.assert_array_equal(s4.done, [1.0, 0.0])
+    np.testing.assert_array_equal(s4.pipeline_state.t[:, 0], [0, 2])
+    plain = jax.jit(jax.vmap(env.step))(s3, a)  # the same step without any wrapper's reset
+    np.testing.assert_array_equal(s4.obs[1], plain.obs[1])
+    np.testing.assert_array_equal(s4.pipeline_state.s[1], plain.pipeline_state.s[1])
+    assert abs(float(s4.pipeline_state.s[0, 0, 0] - plain.pipeline_state.s[0, 0, 0])) > 1.0
     with pytest.raises(ValueError, match="randomization_fn"):
         wrap_fresh_starts(env, randomization_fn=lambda sys, rng: (sys, None))
 
 
 def test_device_put_replicated_is_back_for_brax_trainers():
-    x = jax.device_put_replicated({"w": jnp.arange(3.0)}, jax.local_devices())
-    assert x["w"].shape == (len(jax.local_devices()), 3)
-    np.testing.assert_array_equal(x["w"][0], [0.0, 1.0, 2.0])
+    # on two devices (a fresh process: the device count is fixed at start), one copy on each, as
+    # brax's pmapped trainers take it
+    import subprocess
+    import sys
+
+    code = """
+import jax, jax.numpy as jnp, numpy as np
+import gtsjax.env.brax_env
+x = jax.device_put_replicated({"w": jnp.arange(3.0)}, jax.local_devices())["w"]
+assert x.shape == (2, 3), x.shape
+assert sorted(d.id for d in x.sharding.device_set) == [0, 1]
+y = jax.pmap(lambda v: v * 2)(x)
+np.testing.assert_array_equal(np.asarray(y), [[0, 2, 4], [0, 2, 4]])
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2"))
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
 
 
-def test_brax_sac_trainer_runs_on_the_env_and_reports_our_metrics(env):
+def test_brax_sac_trainer_runs_on_the_env_and_reports_our_metrics():
     from brax.training.agents.sac import train as brax_sac
 
     seen = []
@@ -133,3 +156,21 @@ def test_importing_the_adapter_prints_nothing_on_stdout():
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout == ""
+
+
+def test_brax_learning_benchmark_keeps_an_earlier_run_and_refuses_bad_arguments(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "brax_sac_learning", Path(__file__).parent.parent / "benchmarks" / "brax_sac_learning.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    old = tmp_path / "seed0" / "summary.json"
+    old.parent.mkdir()
+    old.write_text("{}")
+    assert mod.main(["--out", str(tmp_path), "--minutes", "1"]) == 1
+    assert old.read_text() == "{}" and "--overwrite" in capsys.readouterr().err
+    assert mod.main(["--out", str(tmp_path / "x"), "--minutes", "nan"]) == 2
+    assert mod.main(["--out", str(tmp_path / "x"), "--evals", "1"]) == 2
+    assert not (tmp_path / "x").exists()

@@ -7,17 +7,19 @@ AI cars) as a `brax.envs.base.Env`, so brax's trainers and wrappers run on our s
     make_policy, params, metrics = brax_sac.train(environment=env, num_timesteps=..., episode_length=1000, ...)
 
 brax vmaps the env over its batch (`brax.envs.training.wrap`); one adapter instance is one group
-of the core (n_sims = n_egos = 1). Its step is the core's `Env.transition` (no reset inside:
-brax's `EpisodeWrapper` truncates at `episode_length` and its `AutoResetWrapper` restores the
-state saved at reset, so under brax every episode of one env starts where that env first did,
-brax's own convention; the core's fresh random restarts need the core or the Gymnasium adapters).
-Episodes end by time only (`done` stays 0; brax's `info["truncation"]` marks the time limit).
+of the core (n_sims = n_egos = 1). Its step is the core's `Env.transition` (no reset inside):
+brax's `EpisodeWrapper` truncates at `episode_length`, and brax's `AutoResetWrapper` restores the
+state saved at reset, so with brax's default wrapping every episode of one env starts where that
+env first did. `wrap_fresh_starts` (pass `wrap_env_fn=wrap_fresh_starts` to brax's trainers)
+swaps in `FreshStartWrapper`, which draws a fresh random start for each new episode, the core's
+rule. Episodes end by time only (`done` is 1 only at brax's time limit, with
+`info["truncation"]` = 1).
 
 Units and spaces: observation (96,) float32, unnormalised (Table I; `gtsjax.sensors.observation`).
 Action (2,) in brax's [-1, 1]: (steering / max_steer, throttle-brake); the adapter multiplies the
 first by the car's `max_steer` (rad) before the core, which clips and replaces NaN/inf by 0.
 `state.pipeline_state` is the core's `WorldState` (all dynamic state, as AutoResetWrapper needs);
-`state.info["rng"]` the key for the opponents' draws. `state.metrics` are additive per step, so
+`state.info["rng"]` the key for the opponents' draws and `FreshStartWrapper`'s starts. `state.metrics` are additive per step, so
 brax's episode sums mean something: `progress_m` (centre-line progress, m), `wall_contact` and
 `car_contact` (1 in a step with contact), `laps_completed`.
 
@@ -130,8 +132,9 @@ class FreshStartWrapper(Wrapper):
     reset is one `lax.cond` for the batch, taken only on a step where some env is done."""
 
     def step(self, state: State, action: jax.Array) -> State:
-        if "steps" in state.info:  # EpisodeWrapper's counter restarts with the episode
-            state.info.update(steps=jnp.where(state.done, 0, state.info["steps"]))
+        if "steps" in state.info:  # EpisodeWrapper's counter restarts with the episode (a new
+            # dict: the caller's state stays as it was)
+            state = state.replace(info={**state.info, "steps": jnp.where(state.done, 0, state.info["steps"])})
         state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
         keys = jax.vmap(jax.random.split)(state.info["rng"])  # (B, 2, key): next, start
         base = self.env.unwrapped
