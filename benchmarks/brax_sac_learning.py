@@ -14,10 +14,11 @@ Same as the cpu preset: 16 cars, batch 256, 2 updates per env step, lr 1e-3, gam
 `min_replay_size`), 1,000-step episodes with fresh random starts (`wrap_fresh_starts`),
 c_w = 0.02 with the 0.2 m wall margin, 2 x 256 networks. brax's own (no option for them): the
 first 8,000 transitions come from the untrained policy (ours: uniform random actions),
-temperature from 1.0 (ours 0.2), entropy target -0.5 x 2 = -1 (ours -4), observation
-normalisation by running statistics (ours: a fixed z-score from AI rollouts), every car
-exploring (ours: 4 of 16 on the noise-free policy), a time-limit transition left out of the
-critic loss (ours bootstraps from the final observation). `elapsed_s` of a checkpoint is the
+temperature from 1.0 (ours 0.2) with Adam at 3e-4 (ours at lr), entropy target -0.5 x 2 = -1
+(ours -4), observation normalisation by running statistics (ours: a fixed z-score from AI
+rollouts), every car exploring (ours: 4 of 16 on the noise-free policy), a time-limit
+transition left out of the critic loss (ours bootstraps from the final observation), the
+temperature, critic and actor updates one after another (ours in one pass). `elapsed_s` of a checkpoint is the
 wall time since `train()` began less that checkpoint's own brax evaluation, as our loop reads
 its clock before its evaluation (earlier evaluations are in both).
 """

@@ -147,8 +147,8 @@ def test_brax_sac_trainer_runs_on_the_env_and_reports_our_metrics():
 
 
 def test_importing_the_adapter_prints_nothing_on_stdout():
-    # mujoco's mjx prints "Failed to import warp" on stdout when brax is imported; that broke the
-    # JSON of `gtsjax bench sac --json`
+    # mujoco's mjx prints "Failed to import warp" on stdout when brax is imported, which would
+    # corrupt the JSON a script prints there
     import subprocess
     import sys
 

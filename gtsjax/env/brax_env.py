@@ -39,7 +39,8 @@ import numpy as np
 
 def quiet_stdout():
     """Send what importing brax prints to stderr: mujoco's mjx prints "Failed to import warp" on
-    stdout, which would corrupt `gtsjax bench sac --json`."""
+    stdout, which would corrupt the JSON a script prints there (`gtsjax bench sac --json`,
+    benchmarks/brax_sac_learning.py)."""
     return contextlib.redirect_stdout(sys.stderr)
 
 

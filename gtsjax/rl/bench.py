@@ -21,9 +21,7 @@ faults), which a scan spreads over its updates; our chunked update (`SACConfig.g
 
 from __future__ import annotations
 
-import contextlib
 import statistics
-import sys
 import time
 
 import jax
@@ -141,11 +139,8 @@ def bench_sac(batches=(256, 4096), seconds: float = 6.0, repeats: int = 7,
         steps = {}
         for n in updates_per_call:
             steps.update({(f"gtsjax/{d}", n): _ours_step(b, d, n) for d in matmul_dtypes})
-            try:
-                # brax's imports of mujoco print "Failed to import warp" lines to stdout, which
-                # would break the JSON that `gtsjax bench sac --json` prints there.
-                with contextlib.redirect_stdout(sys.stderr):
-                    steps[("brax", n)] = _brax_step(b, n)
+            try:  # (brax's import chatter goes to stderr: `_brax_sgd_step`)
+                steps[("brax", n)] = _brax_step(b, n)
             except ImportError:
                 pass
         windows = interleaved_windows(steps, seconds, repeats)
