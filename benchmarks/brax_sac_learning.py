@@ -52,7 +52,10 @@ def main(argv=None) -> int:
                     help="brax's num_timesteps (training stops at --minutes first)")
     ap.add_argument("--overwrite", action="store_true", help="replace a run already in OUT/seedS")
     a = ap.parse_args(argv)
-    warmup = 8_000  # the cpu preset's start_steps (checked below)
+    from gtsjax.rl.train import PRESETS
+
+    cfg = PRESETS["cpu"]
+    warmup = cfg.start_steps  # brax's min_replay_size
     if not (math.isfinite(a.minutes) and a.minutes > 0) or a.evals < 2 or a.max_transitions <= warmup:
         print(f"brax_sac_learning: --minutes must be > 0, --evals >= 2, --max-transitions > {warmup:,} "
               "(the replay warm-up)", file=sys.stderr)
@@ -69,7 +72,7 @@ def main(argv=None) -> int:
     from gtsjax.env.rewards import RewardParams
     from gtsjax.evaluation import time_trial
     from gtsjax.opponents import reference_laps
-    from gtsjax.rl.train import PRESETS
+    from gtsjax.rl.loop import stage1_only
     from gtsjax.track import get_track
 
     with quiet_stdout():
@@ -77,10 +80,9 @@ def main(argv=None) -> int:
         from brax.training.agents.sac import networks as sac_networks
         from brax.training.agents.sac import train as brax_sac
 
-    cfg = PRESETS["cpu"]
-    assert cfg.start_steps == warmup, "brax_sac_learning: the cpu preset's start_steps changed"
     track = get_track("expressway")
-    reward = RewardParams.overtaking(cfg.stage1_c_w, 0.0, 0.0, 100.0, cfg.stage1_wall_margin)
+    st = stage1_only(cfg)  # the reward `gtsjax train --preset cpu` trains with
+    reward = RewardParams.overtaking(st.c_w, st.c_c, st.c_r, st.c_d, st.wall_margin)
     env = BraxEnv(track=track, reward=reward, vehicle=cfg.vehicle(), substeps=cfg.substeps)
     ref = reference_laps(track, cfg.substeps)
     ai = ref["ai_lap_time_s"]

@@ -8,9 +8,7 @@ full and full; `gtsjax.replay.add` of the same 16 rows into a full buffer of the
 Median ms per donated jitted call of 5 x 50 calls. Full, brax's insert rolls the whole buffer.
 """
 import json
-import statistics
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -26,18 +24,8 @@ with quiet_stdout():
 cap, rows, od, ad = (int(sys.argv[1]) if len(sys.argv) > 1 else 300_000), 16, 96, 2
 
 
-def timeit(fn, carry, n=50):
-    for _ in range(3):
-        carry = fn(carry)
-    jax.block_until_ready(carry)
-    ts = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            carry = fn(carry)
-        jax.block_until_ready(carry)
-        ts.append((time.perf_counter() - t0) / n * 1e3)
-    return round(statistics.median(ts), 4)
+def timeit(fn, carry):
+    return round(bench._median_ms(fn, carry, n=50, repeats=5), 4)
 
 
 def tr(n):
