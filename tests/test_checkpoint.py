@@ -21,9 +21,9 @@ def train_state(seed=0):
     k1, k2, k3 = jax.random.split(key, 3)
     st = sac.sac_init(k1, CFG, 5, 2)
     rb = replay.init(32, 5, 2)
-    b = replay.Transition.make(jax.random.normal(k2, (20, 5)), jax.random.uniform(k2, (20, 2)),
-                               jax.random.normal(k3, (20,)), jax.random.normal(k3, (20, 5)),
-                               jnp.arange(20) % 4 == 0, jnp.arange(20) % 7 == 0)
+    b = replay.Transition(jax.random.normal(k2, (20, 5)), jax.random.uniform(k2, (20, 2)),
+                          jax.random.normal(k3, (20,)), jax.random.normal(k3, (20, 5)),
+                          jnp.arange(20) % 4 == 0, jnp.arange(20) % 7 == 0)
     rb = replay.add(replay.add(rb, b), b)  # wrapped: insert_pos 8, size 32
     st, _ = sac.sac_update(k3, st, replay.sample(k2, rb, 16), CFG)
     return {"sac": st, "replay": rb, "key": jax.random.key(seed + 100), "raw_key": jax.random.PRNGKey(seed),
@@ -128,7 +128,7 @@ def test_mismatched_template(tmp_path):
     ck.save(p, train_state())
     bad = train_state()
     bad["replay"] = replay.init(64, 5, 2)  # other capacity
-    with pytest.raises(ck.CheckpointError, match=r"leaf \['replay'\]\.rows is array float32\(32, 15\)"):
+    with pytest.raises(ck.CheckpointError, match=r"leaf \['replay'\]\.obs is array float32\(32, 5\)"):
         ck.restore(p, bad)
     bad = train_state()
     bad["obs_bf16"] = jnp.ones((3, 4), jnp.float32)  # other dtype

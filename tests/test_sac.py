@@ -26,7 +26,7 @@ def make_batch(seed, b=8, obs_dim=OBS, act_dim=ACT):
     """A random batch from numpy (eager jax.random would compile a kernel per shape)."""
     rng = np.random.default_rng(seed)
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return replay.Transition.make(
+    return replay.Transition(
         obs=f32(rng.normal(size=(b, obs_dim))),
         action=f32(rng.uniform(-1, 1, size=(b, act_dim))),
         reward=f32(rng.normal(size=(b,))),
@@ -817,7 +817,7 @@ def test_sac_learns_point_mass(matmul_dtype):
             a = sac.sac_act(ka, st_, x[:, None], False)
             x2, r = _point_env_step(x, a)
             done = jnp.full((n_envs,), (t + 1) % horizon == 0)
-            rb = replay.add(rb, replay.Transition.make(x[:, None], a, r, x2[:, None], jnp.zeros(n_envs, bool), done))
+            rb = replay.add(rb, replay.Transition(x[:, None], a, r, x2[:, None], jnp.zeros(n_envs, bool), done))
             x_reset = jax.random.uniform(kr, (n_envs,), minval=-1, maxval=1)
             x = jnp.where(done, x_reset, x2)
             st_, _ = sac.sac_update(ku, st_, replay.sample(ks, rb, cfg.batch_size), cfg)

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from gtsjax.curriculum import Stage, stage_params
-from gtsjax import replay
 from gtsjax.rl import checkpoint
 from gtsjax.rl.train import PRESETS, Trainer, make_env
 
@@ -400,9 +399,8 @@ def test_greedy_egos_store_the_deterministic_action_and_the_rest_explore(express
     det = np.asarray(tr._act(jax.random.key(5), ts0.learner, ts0.norm(ts0.obs), True))
     obs0 = np.asarray(ts0.obs)
     ts, _ = tr.run_chunk(ts0, params)
-    stored = replay.contents(ts.buffer)
-    first = np.asarray(stored.action[: env.n_groups])  # world step 1: before any update
-    np.testing.assert_array_equal(np.asarray(stored.obs[: env.n_groups]), obs0)
+    first = np.asarray(ts.buffer.action[: env.n_groups])  # world step 1: before any update
+    np.testing.assert_array_equal(np.asarray(ts.buffer.obs[: env.n_groups]), obs0)
     np.testing.assert_allclose(first[:2], det[:2], rtol=1e-6, atol=1e-7)
     assert np.abs(first[2:] - det[2:]).min() > 1e-4  # the others sample around the mean
     with pytest.raises(ValueError, match="greedy_egos"):
@@ -532,67 +530,3 @@ def test_no_update_runs_before_start_steps_and_then_updates_per_step_per_world_s
     ts, _ = tr.run_chunk(ts, params)
     # world steps after which >= 100 transitions are stored: 100, 104, ..., 160 (4 cars each)
     assert int(ts.learner.step) == 16 * 2
-
-
-def _rewrite_buffer_one_array_per_field(path):
-    """Rewrite a checkpoint's replay buffer in the layout saved before session 18 (`ReplayStateV1`)."""
-    import safetensors
-    import safetensors.numpy
-
-    with safetensors.safe_open(str(path), framework="numpy") as f:
-        meta = f.metadata()
-    tensors = safetensors.numpy.load_file(str(path))
-    records = json.loads(meta["leaves"])
-    i = [r["name"] for r in records].index(".buffer.rows")
-    assert records[i + 1]["name"] == ".buffer.counters"
-    rows, counters = tensors.pop(".buffer.rows"), tensors.pop(".buffer.counters")
-    od = (rows.shape[1] - 2 - 3) // 2
-    old = {"obs": rows[:, :od], "action": rows[:, 2 * od:-3], "reward": rows[:, -3], "next_obs": rows[:, od:2 * od],
-           "terminated": rows[:, -2] > 0.5, "truncated": rows[:, -1] > 0.5,
-           "insert_pos": np.int32(counters[0]), "size": np.int32(counters[1])}
-    old = {".buffer." + k: np.require(v, requirements="C") for k, v in old.items()}  # () stays ()
-    records[i:i + 2] = [checkpoint._leaf_record(k, v)[0] for k, v in old.items()]
-    tensors.update(old)
-    safetensors.numpy.save_file(tensors, str(path), metadata=dict(meta, leaves=json.dumps(records)))
-
-
-def test_resume_converts_a_replay_buffer_saved_one_array_per_field_bit_exactly(tmp_path):
-    import shutil
-
-    from gtsjax.rl.loop import train
-    from gtsjax.track import get_track
-
-    track, cfg = get_track("procedural:1"), dataclasses.replace(TINY, eval_every_chunks=0)
-    new, old = tmp_path / "new", tmp_path / "old"
-    train(cfg, track, new, progress=False, max_chunks=3, log=lambda *a: None)  # buffer filled, updates ran
-    shutil.copytree(new, old)
-    _rewrite_buffer_one_array_per_field(old / "checkpoint.safetensors")
-    assert ".buffer.obs" in _leaves(old / "checkpoint.safetensors")
-    logs = []
-    for d in (new, old):
-        train(cfg, track, d, resume=True, progress=False, max_chunks=1, log=logs.append)
-    assert sum("converted to the row layout" in m for m in logs) == 1
-    a, b = _leaves(new / "checkpoint.safetensors"), _leaves(old / "checkpoint.safetensors")
-    assert a.keys() == b.keys() and ".buffer.rows" in a
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-def test_resume_still_names_a_mismatched_replay_buffer(tmp_path):
-    from gtsjax.rl.loop import train
-    from gtsjax.track import get_track
-
-    track, cfg = get_track("procedural:1"), dataclasses.replace(TINY, eval_every_chunks=0)
-    train(cfg, track, tmp_path, progress=False, max_chunks=1, log=lambda *a: None)
-    path = tmp_path / "checkpoint.safetensors"
-    ts = checkpoint.restore(path, jax.tree.map(lambda s: jax.numpy.zeros(s.shape, s.dtype), _template(cfg, track)))
-    bad = ts.replace(buffer=ts.buffer.replace(rows=ts.buffer.rows[:, :-1]))  # a row one number short
-    checkpoint.save(path, bad, metadata=checkpoint.read_metadata(path))
-    with pytest.raises(checkpoint.CheckpointError, match=r"leaf \.buffer\.rows is array float32\(2000, \d+\)"):
-        train(cfg, track, tmp_path, resume=True, progress=False, max_chunks=1, log=lambda *a: None)
-
-
-def _template(cfg, track):
-    tr = Trainer(cfg, make_env(cfg, track))
-    p = stage_params(tr.env, track, Stage("stage1", 100, "stage1"))
-    return jax.eval_shape(lambda: tr.init(jax.random.key(cfg.seed), p))

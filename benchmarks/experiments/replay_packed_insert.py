@@ -2,63 +2,58 @@
 
     python benchmarks/experiments/replay_packed_insert.py 1000000
 
-80 rows into a full buffer of the given capacity (wrapping at its end), median ms per call of
-5 x 2,000 donated jitted calls, three layouts side by side in one process:
-- `six_arrays`: the layout before session 18, rebuilt here for the measurement: the buffer as
-  eight arrays (six fields, insert_pos, size), the batch as six, one scatter per field;
-- `one_block_six_array_batch`: the buffer as today (one row block and a counter vector), the batch
-  still as six arrays packed inside the call;
-- `replay.add_jit`: today's `add`, a `Transition` being one array: three arrays per call.
+80 rows into a full buffer of the given capacity (wrapping at its end), donated jitted calls of
+three layouts timed in 15 alternating windows of ~0.4 s each in one process (median ms per call;
+the `_windows` entries: [min, median, max] of the per-call time's ratio to `packed_batch`'s within
+each round):
+- `add_jit`: `replay.add_jit` as it is: the buffer as eight arrays (six fields, insert_pos,
+  size), the batch as six, one scatter per field (14 arrays per call);
+- `one_block_six_array_batch`: the buffer as one (C, 197) row block
+  [obs | next_obs | action | reward | terminated | truncated] and a counter vector, the batch
+  still as six arrays, packed inside the call (8 arrays);
+- `packed_batch`: the same block with the batch already packed as one (80, 197) array (3 arrays).
+The last two are written here for the measurement only (session 18 built the library on the last
+one and took it back: the training chunk ran ~10 % slower with it, docs/benchmarks.md).
 Prints one JSON object.
 """
 import json
 import statistics
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 
 from gtsjax import replay
+from gtsjax.bench import interleaved_windows, window_ratios
 from gtsjax.rl import bench
 
 cap, rows, od, ad = int(sys.argv[1]), 80, 96, 2
 b = bench._random_batch(jax.random.key(0), rows)
-fields = (b.obs, b.action, b.reward, b.next_obs, b.terminated, b.truncated)
+flag = lambda x: x[:, None].astype(jnp.float32)
 
 
-def timeit(fn, carry, n=2000):
-    for _ in range(20):
-        carry = fn(carry)
-    jax.block_until_ready(carry)
-    ts = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            carry = fn(carry)
-        jax.block_until_ready(carry)
-        ts.append((time.perf_counter() - t0) / n * 1e3)
-    return round(statistics.median(ts), 4)
+def pack(t):
+    return jnp.concatenate([t.obs, t.next_obs, t.action, t.reward[:, None], flag(t.terminated), flag(t.truncated)], 1)
 
 
-def add_six(st, f):
-    *bufs, pos, size = st
-    idx = (pos + jnp.arange(rows, dtype=jnp.int32)) % cap
-    bufs = [x.at[idx].set(y.astype(x.dtype), unique_indices=True, mode="promise_in_bounds") for x, y in zip(bufs, f)]
-    return (*bufs, (pos + rows) % cap, jnp.minimum(size + rows, cap))
+def add_block(st, row):
+    d, cnt = st
+    idx = (cnt[0] + jnp.arange(rows, dtype=jnp.int32)) % cap
+    d = d.at[idx].set(row, unique_indices=True, mode="promise_in_bounds")
+    return d, jnp.stack([(cnt[0] + rows) % cap, jnp.minimum(cnt[1] + rows, cap)]).astype(jnp.int32)
 
 
-def add_block(s, f):
-    return replay.add(s, replay.Transition.make(*f))
-
-
-res = {"capacity": cap, "rows": rows}
-six = jax.jit(add_six, donate_argnums=0)
-st = (jnp.zeros((cap, od)), jnp.zeros((cap, ad)), jnp.zeros((cap,)), jnp.zeros((cap, od)),
-      jnp.zeros((cap,), bool), jnp.zeros((cap,), bool), jnp.int32(cap - rows // 2), jnp.int32(cap))
-res["six_arrays_ms"] = timeit(lambda st: six(st, fields), st)
-del st
-blk = jax.jit(add_block, donate_argnums=0)
-res["one_block_six_array_batch_ms"] = timeit(lambda s: blk(s, fields), replay.init(cap, od, ad).with_counters(cap - rows // 2, cap))
-res["add_jit_ms"] = timeit(lambda s: replay.add_jit(s, b), replay.init(cap, od, ad).with_counters(cap - rows // 2, cap))
+six = jax.jit(lambda st, t: add_block(st, pack(t)), donate_argnums=0)
+one = jax.jit(add_block, donate_argnums=0)
+block = lambda: (jnp.zeros((cap, 2 * od + ad + 3)), jnp.array([cap - rows // 2, cap], jnp.int32))
+full = replay.init(cap, od, ad).replace(size=jnp.int32(cap), insert_pos=jnp.int32(cap - rows // 2))
+packed = pack(b)
+rates = interleaved_windows({"add_jit": (lambda s: replay.add_jit(s, b), full),
+                             "one_block_six_array_batch": (lambda st: six(st, b), block()),
+                             "packed_batch": (lambda st: one(st, packed), block())}, seconds=6.0, repeats=15)
+res = {"capacity": cap, "rows": rows, "windows": 15}
+for name, r in rates.items():
+    res[f"{name}_ms"] = round(1e3 / statistics.median(r), 4)
+for name in ("add_jit", "one_block_six_array_batch"):
+    res[f"{name}_over_packed_batch_windows"] = window_ratios(rates["packed_batch"], rates[name])
 print(json.dumps(res))

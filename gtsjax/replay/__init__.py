@@ -6,11 +6,10 @@ from gtsjax.replay.buffer import (
     add,
     add_jit,
     can_sample,
-    contents,
     init,
     is_full,
     nbytes,
     sample,
 )
 
-__all__ = ["ReplayState", "Transition", "add", "add_jit", "can_sample", "contents", "init", "is_full", "nbytes", "sample"]
+__all__ = ["ReplayState", "Transition", "add", "add_jit", "can_sample", "init", "is_full", "nbytes", "sample"]

@@ -36,7 +36,7 @@ OBS_DIM, ACT_DIM, HIDDEN = 96, 2, (256, 256)
 
 def _random_batch(key: jax.Array, b: int) -> replay.Transition:
     k = jax.random.split(key, 4)
-    return replay.Transition.make(
+    return replay.Transition(
         obs=jax.random.normal(k[0], (b, OBS_DIM)),
         action=jax.random.uniform(k[1], (b, ACT_DIM), minval=-1, maxval=1),
         reward=jax.random.normal(k[2], (b,)),
@@ -180,10 +180,8 @@ def _median_ms(fn, carry, n: int, repeats: int, per: int = 1) -> float:
 def _insert_scan(batch: replay.Transition, length: int):
     """A jitted function (buffer donated) running `length` adds in one `lax.scan`, as the training
     chunk runs them: step i writes `batch`'s rows plus i (fresh rows, so no add can be hoisted)."""
-    keep_flags = jnp.arange(batch.data.shape[-1]) >= batch.data.shape[-1] - 2  # terminated, truncated
-
     def body(state, i):
-        rows = replay.Transition(jnp.where(keep_flags, batch.data, batch.data + i), batch.obs_dim)
+        rows = jax.tree.map(lambda x: x if x.dtype == jnp.bool_ else x + i.astype(x.dtype), batch)
         return replay.add(state, rows), None
 
     return jax.jit(lambda state: jax.lax.scan(body, state, jnp.arange(length))[0], donate_argnums=0)
@@ -201,15 +199,15 @@ def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int 
     """
     b = _random_batch(jax.random.key(0), rows)
     if obs_dim != OBS_DIM or act_dim != ACT_DIM:
-        b = replay.Transition.make(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
-                                   jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
+        b = replay.Transition(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
+                              jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
 
     def full():
         s = replay.init(capacity, obs_dim, act_dim)
-        return s.with_counters(capacity - rows // 2, capacity)
+        return s.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))
 
     # keep_unused: the batch is passed as the insert passes it, though this call does not read it
-    bump = jax.jit(lambda s, _: s.with_counters((s.insert_pos + rows) % capacity, s.size), donate_argnums=0,
+    bump = jax.jit(lambda s, _: s.replace(insert_pos=(s.insert_pos + rows) % capacity), donate_argnums=0,
                    keep_unused=True)
     scan = _insert_scan(b, scan_length)
     out = {"ms_per_insert": _median_ms(lambda s: replay.add_jit(s, b), full(), n, repeats)}

@@ -30,7 +30,6 @@ import numpy as np
 from gtsjax import atomic
 from gtsjax.curriculum import Stage, stage_params
 from gtsjax.evaluation import time_trial
-from gtsjax.replay import buffer as rb
 from gtsjax.rl import checkpoint
 from gtsjax.rl.policy import POLICY_FILE, make_policy_apply, save_policy
 from gtsjax.rl.train import LEGACY_SUBSTEPS, TrainConfig, Trainer, TrainState, make_env
@@ -89,20 +88,6 @@ def stage1_only(cfg: TrainConfig) -> Stage:
 
 #: What a run writes into its folder (`overwrite` removes these and nothing else).
 RUN_FILES = (CKPT, POLICY_FILE, BEST_CLEAN, "config.json", "metrics.csv", "eval.json")
-
-
-def _restore(path: Path, template: TrainState, log) -> TrainState:
-    """`checkpoint.restore`, reading a replay buffer saved in the layout before session 18 (one
-    array per field) into today's; any other mismatch raises the first error."""
-    try:
-        return checkpoint.restore(path, template)
-    except checkpoint.CheckpointError as first:
-        try:
-            old = checkpoint.restore(path, template.replace(buffer=rb.v1_template(template.buffer)))
-        except checkpoint.CheckpointError:
-            raise first from None
-    log(f"{path}: replay buffer in the one-array-per-field layout; converted to the row layout")
-    return old.replace(buffer=rb.from_v1(old.buffer, template.buffer))
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -167,7 +152,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                     "--out directory or the same options")
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
-        ts = _restore(ckpt_path, template, log)
+        ts = checkpoint.restore(ckpt_path, template)
         log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))

@@ -289,9 +289,9 @@ class Trainer:
             a_rand = jax.random.uniform(k_rand, (G, 2), minval=-1.0, maxval=1.0)
             a = jnp.where(n < cfg.start_steps, a_rand, a_pol)
             st, obs2, rew, term, trunc, info = env.step(k_env, st, nets.to_env_action(a, self.scale), params)
-            buffer = rb.add(buffer, rb.Transition.make(obs=obs, action=a, reward=rew,
-                                                        next_obs=info["final_obs"], terminated=term,
-                                                        truncated=trunc))
+            buffer = rb.add(buffer, rb.Transition(obs=obs, action=a, reward=rew,
+                                                   next_obs=info["final_obs"], terminated=term,
+                                                   truncated=trunc))
             n = n + G
             ready = (buffer.size >= cfg.batch_size) & (n >= cfg.start_steps)
             learner, closs = jax.lax.cond(
