@@ -13,8 +13,8 @@ each round):
   still as six arrays, packed inside the call (8 arrays);
 - `packed_batch`: the same block with the batch already packed as one (80, 197) array (3 arrays).
 The last two are written here for the measurement only (session 18 built the library on the last
-one and took it back: the training chunk ran ~10 % slower with it, docs/benchmarks.md).
-Prints one JSON object.
+one and took it back: the training chunk ran ~11 % slower with it, docs/benchmarks.md).
+The three buffers are alive together: ~2.4 GB at 1e6 rows. Prints one JSON object.
 """
 import json
 import statistics
@@ -28,6 +28,7 @@ from gtsjax.bench import interleaved_windows, window_ratios
 from gtsjax.rl import bench
 
 cap, rows, od, ad = int(sys.argv[1]), 80, 96, 2
+WINDOWS = 15
 b = bench._random_batch(jax.random.key(0), rows)
 flag = lambda x: x[:, None].astype(jnp.float32)
 
@@ -50,8 +51,8 @@ full = replay.init(cap, od, ad).replace(size=jnp.int32(cap), insert_pos=jnp.int3
 packed = pack(b)
 rates = interleaved_windows({"add_jit": (lambda s: replay.add_jit(s, b), full),
                              "one_block_six_array_batch": (lambda st: six(st, b), block()),
-                             "packed_batch": (lambda st: one(st, packed), block())}, seconds=6.0, repeats=15)
-res = {"capacity": cap, "rows": rows, "windows": 15}
+                             "packed_batch": (lambda st: one(st, packed), block())}, seconds=6.0, repeats=WINDOWS)
+res = {"capacity": cap, "rows": rows, "windows": WINDOWS}
 for name, r in rates.items():
     res[f"{name}_ms"] = round(1e3 / statistics.median(r), 4)
 for name in ("add_jit", "one_block_six_array_batch"):
