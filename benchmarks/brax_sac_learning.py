@@ -69,7 +69,6 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     from gtsjax.env.brax_env import BraxEnv, quiet_stdout, wrap_fresh_starts
-    from gtsjax.env.rewards import RewardParams
     from gtsjax.evaluation import time_trial
     from gtsjax.opponents import reference_laps
     from gtsjax.rl.loop import stage1_only
@@ -81,8 +80,7 @@ def main(argv=None) -> int:
         from brax.training.agents.sac import train as brax_sac
 
     track = get_track("expressway")
-    st = stage1_only(cfg)  # the reward `gtsjax train --preset cpu` trains with
-    reward = RewardParams.overtaking(st.c_w, st.c_c, st.c_r, st.c_d, st.wall_margin)
+    reward = stage1_only(cfg).reward  # the reward `gtsjax train --preset cpu` trains with
     env = BraxEnv(track=track, reward=reward, vehicle=cfg.vehicle(), substeps=cfg.substeps)
     ref = reference_laps(track, cfg.substeps)
     ai = ref["ai_lap_time_s"]

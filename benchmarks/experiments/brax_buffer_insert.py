@@ -47,6 +47,6 @@ st = rb.init(jax.random.PRNGKey(0)).replace(insert_position=jnp.int32(cap), samp
 res["brax_full_ms"] = timeit(lambda s: ins(s, new), st)
 del st
 b = bench._random_batch(jax.random.key(0), rows)
-s = replay.init(cap, od, ad).replace(size=jnp.int32(cap), insert_pos=jnp.int32(cap - rows // 2))
+s = bench.full_buffer(cap, rows, od, ad)
 res["gtsjax_full_ms"] = timeit(lambda s: replay.add_jit(s, b), s)
 print(json.dumps(res))

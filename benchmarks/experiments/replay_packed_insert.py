@@ -47,7 +47,7 @@ def add_block(st, row):
 six = jax.jit(lambda st, t: add_block(st, pack(t)), donate_argnums=0)
 one = jax.jit(add_block, donate_argnums=0)
 block = lambda: (jnp.zeros((cap, 2 * od + ad + 3)), jnp.array([cap - rows // 2, cap], jnp.int32))
-full = replay.init(cap, od, ad).replace(size=jnp.int32(cap), insert_pos=jnp.int32(cap - rows // 2))
+full = bench.full_buffer(cap, rows, od, ad)
 packed = pack(b)
 rates = interleaved_windows({"add_jit": (lambda s: replay.add_jit(s, b), full),
                              "one_block_six_array_batch": (lambda st: six(st, b), block()),

@@ -37,6 +37,11 @@ class Stage:
     reset_exploration: bool = True
     wall_margin: float = 0.0
 
+    @property
+    def reward(self) -> RewardParams:
+        """This stage's reward weights as the env's RewardParams."""
+        return RewardParams.overtaking(self.c_w, self.c_c, self.c_r, self.c_d, self.wall_margin)
+
 
 def paper_curriculum(stage1: int, stage2: int, stage3: int = 0, agent: int = 3) -> list[Stage]:
     """The paper's agents: Agent1 = stages 1-2; Agent2 = 3 stages with c = 0.005 throughout;
@@ -57,6 +62,5 @@ def standard_sac(transitions: int) -> list[Stage]:
 def stage_params(env: Env, track, stage: Stage, driver_params=None, max_steps: int = 1000, vehicle=None):
     """EnvParams for a stage (same pytree structure for every stage of one env); `vehicle`: every
     car's parameters, the learning cars' and the opponents' (None: audi_tt_cup)."""
-    reward = RewardParams.overtaking(stage.c_w, stage.c_c, stage.c_r, stage.c_d, stage.wall_margin)
-    return env.default_params(track, scenario=stage.scenario, reward=reward, driver=driver_params,
+    return env.default_params(track, scenario=stage.scenario, reward=stage.reward, driver=driver_params,
                               max_steps=max_steps, vehicle=vehicle)

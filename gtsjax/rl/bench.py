@@ -187,6 +187,12 @@ def _insert_scan(batch: replay.Transition, length: int):
     return jax.jit(lambda state: jax.lax.scan(body, state, jnp.arange(length))[0], donate_argnums=0)
 
 
+def full_buffer(capacity: int, rows: int, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> replay.ReplayState:
+    """A buffer presented as full whose next add of `rows` rows wraps at its end (the insert benchmarks' start)."""
+    s = replay.init(capacity, obs_dim, act_dim)
+    return s.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))
+
+
 def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int = OBS_DIM,
                         act_dim: int = ACT_DIM, n: int = 2000, repeats: int = 5,
                         scan_length: int = 1000) -> dict:
@@ -202,10 +208,7 @@ def bench_replay_insert(capacity: int = 1_000_000, rows: int = 80, obs_dim: int 
         b = replay.Transition(jnp.zeros((rows, obs_dim)), jnp.zeros((rows, act_dim)), b.reward,
                               jnp.zeros((rows, obs_dim)), b.terminated, b.truncated)
 
-    def full():
-        s = replay.init(capacity, obs_dim, act_dim)
-        return s.replace(size=jnp.int32(capacity), insert_pos=jnp.int32(capacity - rows // 2))
-
+    full = lambda: full_buffer(capacity, rows, obs_dim, act_dim)
     # keep_unused: the batch is passed as the insert passes it, though this call does not read it
     bump = jax.jit(lambda s, _: s.replace(insert_pos=(s.insert_pos + rows) % capacity), donate_argnums=0,
                    keep_unused=True)
