@@ -1,12 +1,21 @@
 #!/usr/bin/env bash
 # Fig. 3 analogue: curriculum SAC (stage 1 -> stage 2, Agent1) vs standard SAC (overtaking reward
-# from scratch), same budget. Usage: experiments/fig3_curriculum.sh [total_transitions] [preset]
-# A rerun refuses the runs already in runs/fig3; OVERWRITE=1 replaces them.
+# from scratch), same budget; then both final policies in settings A and B (10 runs each, the
+# paper's four metrics) as a table. Usage: [SEED=s] experiments/fig3_curriculum.sh [total_transitions] [preset]
+# Runs go to runs/fig3 (seed 0) or runs/fig3_seed<s>. A rerun refuses the runs already there;
+# OVERWRITE=1 replaces them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
-N=${1:-1000000}; PRESET=${2:-cpu}
-gtsjax train --preset "$PRESET" --curriculum agent1 --total-steps "$N" --out runs/fig3/curriculum --no-progress $OW
-gtsjax train --preset "$PRESET" --curriculum standard --total-steps "$N" --out runs/fig3/standard --no-progress $OW
-python experiments/plot_curves.py runs/fig3/curriculum runs/fig3/standard --out runs/fig3/learning_curves.png
+N=${1:-1000000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
+ROOT=runs/fig3$([ "$SEED" = 0 ] || echo "_seed$SEED")
+gtsjax train --preset "$PRESET" --curriculum agent1 --total-steps "$N" --seed "$SEED" --out "$ROOT/curriculum" --no-progress $OW
+gtsjax train --preset "$PRESET" --curriculum standard --total-steps "$N" --seed "$SEED" --out "$ROOT/standard" --no-progress $OW
+python experiments/plot_curves.py "$ROOT/curriculum" "$ROOT/standard" --smooth 4 --out "$ROOT/learning_curves.png"
+for run in curriculum standard; do
+  for sc in A B; do
+    gtsjax eval "$ROOT/$run" --scenario "$sc" --runs 10 --json > "$ROOT/$run.$sc.json"
+  done
+done
+python experiments/summarise.py fig45 "$ROOT"
