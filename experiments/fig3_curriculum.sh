@@ -12,7 +12,7 @@ N=${1:-1000000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 ROOT=runs/fig3$([ "$SEED" = 0 ] || echo "_seed$SEED")
 gtsjax train --preset "$PRESET" --curriculum agent1 --total-steps "$N" --seed "$SEED" --out "$ROOT/curriculum" --no-progress $OW
 gtsjax train --preset "$PRESET" --curriculum standard --total-steps "$N" --seed "$SEED" --out "$ROOT/standard" --no-progress $OW
-python experiments/plot_curves.py "$ROOT/curriculum" "$ROOT/standard" --smooth 4 --out "$ROOT/learning_curves.png"
+python experiments/plot_curves.py "$ROOT/curriculum" "$ROOT/standard" --smooth 4 --ai 92.81 --out "$ROOT/learning_curves.png"  # AI lap: docs/results.md
 for run in curriculum standard; do
   for sc in A B; do
     gtsjax eval "$ROOT/$run" --scenario "$sc" --runs 10 --json > "$ROOT/$run.$sc.json"

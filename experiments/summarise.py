@@ -22,11 +22,12 @@ def table2(root: Path):
 def fig45(root: Path):
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
-    for f in sorted(root.glob("*.*.json")):
+    for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
         s = json.loads(f.read_text())["summary"]
         agent = f.name.split(".")[0]
-        print(f"| {agent} | {s['scenario']} | {s['all_five_passed']}/{s['runs']} | {s['median_travel_time_s']} | "
-              f"{s['median_travel_distance_m']} | {s['median_car_contact_s']} | {s['median_wall_contact_s']} |")
+        r = lambda k, nd: None if s[k] is None else round(s[k], nd)  # medians of two runs can be long floats
+        print(f"| {agent} | {s['scenario']} | {s['all_five_passed']}/{s['runs']} | {r('median_travel_time_s', 1)} | "
+              f"{r('median_travel_distance_m', 1)} | {r('median_car_contact_s', 2)} | {r('median_wall_contact_s', 2)} |")
 
 
 if __name__ == "__main__":
