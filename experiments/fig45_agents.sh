@@ -1,17 +1,51 @@
 #!/usr/bin/env bash
 # Fig. 4/5 analogue: Agent1 (2 stages), Agent2 (3 stages, c = 0.005), Agent3 (3 stages, stage 3
 # c = 0.01), each evaluated 10 times in setting A (5 cars 50 m apart) and B (200 m apart).
-# Usage: experiments/fig45_agents.sh [total_transitions] [preset]
-# A rerun refuses the runs already in runs/fig45; OVERWRITE=1 replaces them.
+# Usage: [SEED=s] [MINUTES=m] experiments/fig45_agents.sh [total_transitions] [preset]
+# Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. The sweep is longer than a session, so it
+# resumes: a run already there continues from its checkpoint (same arguments needed), a finished
+# run is neither trained nor evaluated again. MINUTES=m stops training after m minutes of it in
+# this invocation (the checkpoint is saved; rerun the same command to go on). OVERWRITE=1 starts
+# every run afresh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
-OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
-N=${1:-1500000}; PRESET=${2:-cpu}
+N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
+ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
+# Transitions saved in a run's checkpoint (0 without one); reads the header only.
+saved() {
+  python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import read_metadata
+p = Path(sys.argv[1]) / 'checkpoint.safetensors'
+print(int(read_metadata(p).get('transitions', 0)) if p.exists() else 0)" "$1"
+}
+END=$([ -n "${MINUTES:-}" ] && python -c "import sys, time; print(time.time() + 60 * float(sys.argv[1]))" "$MINUTES" || true)
 for agent in agent1 agent2 agent3; do
-  gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --out "runs/fig45/$agent" --no-progress $OW
+  out=$ROOT/$agent
+  if [ "${OVERWRITE:-0}" = 1 ]; then mode=--overwrite
+  elif [ -f "$out/checkpoint.safetensors" ]; then mode=--resume
+  else mode=; fi
+  if [ "$mode" != --resume ] || [ "$(saved "$out")" -lt "$N" ]; then
+    limit=()
+    if [ -n "$END" ]; then
+      left=$(python -c "import sys, time; print(max(0.0, (float(sys.argv[1]) - time.time()) / 60))" "$END")
+      if python -c "import sys; sys.exit(float(sys.argv[1]) > 0.5)" "$left"; then
+        echo "fig45: MINUTES spent before $agent; rerun the same command to go on"; exit 0
+      fi
+      limit=(--minutes "$left")
+    fi
+    gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --seed "$SEED" \
+      --out "$out" --no-progress $mode "${limit[@]}"
+    got=$(saved "$out")
+    if [ "$got" -lt "$N" ]; then
+      echo "fig45: $agent stopped at $got of $N transitions; rerun the same command to go on"; exit 0
+    fi
+  fi
   for sc in A B; do
-    gtsjax eval "runs/fig45/$agent" --scenario "$sc" --runs 10 --json > "runs/fig45/$agent.$sc.json"
+    f=$ROOT/$agent.$sc.json
+    # An evaluation newer than the checkpoint is of this policy: kept.
+    if [ -s "$f" ] && [ "$f" -nt "$out/checkpoint.safetensors" ]; then continue; fi
+    gtsjax eval "$out" --scenario "$sc" --runs 10 --json > "$f.part"
+    mv "$f.part" "$f"  # a failed or killed eval leaves no half file under the final name
   done
 done
-python experiments/summarise.py fig45 runs/fig45
+python experiments/summarise.py fig45 "$ROOT"

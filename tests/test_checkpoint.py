@@ -140,6 +140,15 @@ def test_mismatched_template(tmp_path):
         ck.restore(p, bad)
 
 
+def test_a_checkpoint_of_another_state_layout_names_the_first_differing_leaf(tmp_path):
+    # e.g. a SAC state saved before the actor's optimiser had its two Adam groups
+    p = tmp_path / "c.safetensors"
+    ck.save(p, {"a": jnp.ones(2), "opt": (jnp.zeros(2),)})
+    with pytest.raises(ck.CheckpointError, match=r"has 2 leaves, template has 4; first difference: leaf "
+                                                 r"\['opt'\]\[0\] where the template has \['opt'\]\['inner'\]"):
+        ck.restore(p, {"a": jnp.ones(2), "opt": {"inner": jnp.zeros(2), "z": jnp.zeros(1)}, "zz": jnp.zeros(1)})
+
+
 def test_foreign_safetensors_file(tmp_path):
     import safetensors.numpy
     p = tmp_path / "f.safetensors"

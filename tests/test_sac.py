@@ -535,9 +535,25 @@ def test_reset_exploration():
     r2 = sac.reset_exploration(s, TINY, key=jax.random.key(9))
     np.testing.assert_array_equal(np.asarray(r2.actor_params["log_std"]["b"]), 0.0)
     np.testing.assert_array_equal(np.asarray(r2.actor_params["mean"]["w"]), np.asarray(s.actor_params["mean"]["w"]))
-    assert float(jnp.abs(r2.actor_opt_state[0].mu["log_std"]["w"]).max()) == 0.0
-    assert float(jnp.abs(r2.actor_opt_state[0].mu["mean"]["w"]).max()) > 0.0
+    explore, policy = (r2.actor_opt_state.inner_states[k].inner_state[0] for k in ("exploration", "policy"))
+    assert int(explore.count) == 0 and float(jnp.abs(explore.mu["log_std"]["w"]).max()) == 0.0
+    assert int(policy.count) == 3 and float(jnp.abs(policy.mu["mean"]["w"]).max()) > 0.0
     assert jax.tree.structure(r2) == jax.tree.structure(s)
+
+
+def test_reinitialised_exploration_head_takes_fresh_adam_steps():
+    # Regression: with one Adam count for the whole actor, the zeroed head moments met a count of
+    # hundreds, so bias correction was ~1 and the first steps were ~3-6x lr. A fresh Adam's first
+    # step is lr * g / (|g| + eps): at most lr per element, and ~lr where |g| >> eps.
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    for i in range(200):
+        s, _ = sac.sac_update(jax.random.key(i), s, make_batch(i), TINY)
+    r = sac.reset_exploration(s, TINY, key=jax.random.key(9))
+    r1, _ = sac.sac_update(jax.random.key(500), r, make_batch(500), TINY)
+    assert int(r1.n_skipped_updates) == 0
+    step = np.abs(np.asarray(r1.actor_params["log_std"]["w"]) - np.asarray(r.actor_params["log_std"]["w"]))
+    assert step.max() <= TINY.lr * (1 + 1e-5)
+    assert step.max() > 0.99 * TINY.lr  # (rows of dead ReLU units get no gradient)
 
 
 # ----------------------------------------------------------------------------------------------- TD3

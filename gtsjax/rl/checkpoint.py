@@ -137,7 +137,14 @@ def restore(path: str | os.PathLike, template):
     records, tensors = body["records"], body["tensors"]
     leaves, treedef = _flatten(template)
     if len(records) != len(leaves):
-        raise CheckpointError(f"{path}: checkpoint has {len(records)} leaves, template has {len(leaves)}")
+        # Name the first leaf that differs: a bare count does not say which part of the state changed.
+        names = [jax.tree_util.keystr(kp) or "<root>" for kp, _ in leaves]
+        i = next((j for j, (r, n) in enumerate(zip(records, names)) if r["name"] != n), min(len(records), len(names)))
+        saved = records[i]["name"] if i < len(records) else "(none)"
+        want = names[i] if i < len(names) else "(none)"
+        raise CheckpointError(f"{path}: checkpoint has {len(records)} leaves, template has {len(leaves)}; first "
+                              f"difference: leaf {saved} where the template has {want} (saved with another "
+                              "state layout, e.g. by an older gtsjax)")
     out = []
     for (kp, t), rec in zip(leaves, records):
         name = jax.tree_util.keystr(kp) or "<root>"

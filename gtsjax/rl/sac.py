@@ -109,9 +109,19 @@ class SACState:
     n_skipped_updates: jax.Array  # () int32, updates rejected as non-finite
 
 
+def _exploration_labels(actor_params):
+    return {k: jax.tree.map(lambda _: "exploration" if k == "log_std" else "policy", v)
+            for k, v in actor_params.items()}
+
+
 def _optimizers(config: SACConfig):
     alpha_lr = config.lr if config.alpha_lr is None else config.alpha_lr
-    return optax.adam(config.lr), optax.adam(config.lr), optax.adam(alpha_lr)
+    # The actor's log_std head has its own Adam (own step count), so that re-initialising it
+    # between curriculum stages gives it a fresh Adam: with one shared count, zeroed moments under
+    # a large count skip the bias correction and the new head's first steps reach ~6x lr.
+    actor = optax.multi_transform({"policy": optax.adam(config.lr), "exploration": optax.adam(config.lr)},
+                                  _exploration_labels)
+    return actor, optax.adam(config.lr), optax.adam(alpha_lr)
 
 
 def _lr_decays(config: SACConfig) -> bool:
@@ -367,21 +377,18 @@ def sac_act(key: jax.Array, state_or_actor_params, obs: jax.Array, deterministic
 def reset_exploration(state: SACState, config: SACConfig, key: jax.Array | None = None) -> SACState:
     """Between curriculum stages: log_alpha (every component) back to log(init_alpha) with a fresh Adam state.
 
-    With `key`, also re-initialise the policy's log_std head and zero its Adam moments (the paper's
-    "reinitialize the weights of the exploration term"). Critics, targets and the mean head are kept.
+    With `key`, also re-initialise the policy's log_std head with a fresh Adam state (moments and
+    step count; the paper's "reinitialize the weights of the exploration term"). Critics, targets,
+    the torso and the mean head keep their parameters and Adam state.
     """
-    _, _, opt_al = _optimizers(config)
+    opt_a, _, opt_al = _optimizers(config)
     log_alpha = jnp.full_like(state.log_alpha, math.log(config.init_alpha))
     state = state.replace(log_alpha=log_alpha, alpha_opt_state=opt_al.init(log_alpha))
     if key is not None:
         w = state.actor_params["log_std"]["w"]
         head = nets.log_std_head_init(key, w.shape[0], w.shape[1])
         actor = {**state.actor_params, "log_std": head}
-
-        def zero_head(path, x):
-            names = [getattr(p, "key", None) for p in path]
-            return jnp.zeros_like(x) if "log_std" in names else x
-
-        actor_os = jax.tree_util.tree_map_with_path(zero_head, state.actor_opt_state)
-        state = state.replace(actor_params=actor, actor_opt_state=actor_os)
+        inner = dict(state.actor_opt_state.inner_states,
+                     exploration=opt_a.init(actor).inner_states["exploration"])
+        state = state.replace(actor_params=actor, actor_opt_state=state.actor_opt_state._replace(inner_states=inner))
     return state
