@@ -19,3 +19,4 @@ for run in curriculum standard; do
   done
 done
 python experiments/summarise.py fig45 "$ROOT"
+python experiments/plot_fig45.py "$ROOT" --out "$ROOT/overtaking_metrics.png"  # the A/B table as a plot

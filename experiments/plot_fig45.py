@@ -1,0 +1,101 @@
+"""Fig. 4/5 analogue as a plot: the paper's four overtaking metrics per agent, settings A and B.
+
+Usage: python experiments/plot_fig45.py DIR [--out FILE.png]
+
+DIR holds `gtsjax eval RUN --scenario A|B --runs N --json` outputs named `<agent>.A.json` and
+`<agent>.B.json` (what experiments/fig45_agents.sh and fig3_curriculum.sh write). One row per
+setting, one column per metric (travel time, travel distance, car contact, wall contact); each
+agent's runs are dots, its median a bar, as in `gtsjax eval`'s summary: travel time and distance
+over the runs that passed all five cars (only those have them; a car may be re-passed later, so
+`overtaken`, counted at the end, can be 4 for such a run), contact times over all runs. A run that
+never led all five is a hollow dot in the contact columns; the tick label counts the runs that did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+METRICS = (("travel_time_s", "travel time (s)"), ("travel_distance_m", "travel distance (m)"),
+           ("car_contact_s", "car contact (s)"), ("wall_contact_s", "wall contact (s)"))
+
+
+def load(root: Path) -> dict:
+    """{setting: {agent: [run dicts]}} from DIR/*.[AB].json; a clear error for a bad file."""
+    out: dict = {}
+    for f in sorted(root.glob("*.[AB].json")):
+        agent, setting = f.name.split(".")[:2]
+        try:
+            runs = json.loads(f.read_text())["runs"]
+            for r in runs:
+                for k, _ in METRICS[2:]:
+                    float(r[k])
+                for k, _ in METRICS[:2]:  # None: the run never led all five
+                    None if r["travel_time_s"] is None else float(r[k])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise SystemExit(f"{f}: not a `gtsjax eval --scenario A|B --json` output ({type(e).__name__}: {e}); "
+                             "expected 'runs', each with " + ", ".join(k for k, _ in METRICS))
+        out.setdefault(setting, {})[agent] = runs
+    if not out:
+        raise SystemExit(f"{root}: no <agent>.A.json / <agent>.B.json evaluations found")
+    return out
+
+
+def medians(runs: list) -> dict:
+    """{metric: median or None}, as `gtsjax eval`'s summary: travel time and distance over the runs
+    that passed all five (None if none did), contact times over all runs."""
+    import numpy as np
+
+    done = [r for r in runs if r["travel_time_s"] is not None]
+    return {k: (float(np.median([float(r[k]) for r in (done if i < 2 else runs)])) if (done if i < 2 else runs)
+                else None) for i, (k, _) in enumerate(METRICS)}
+
+
+def plot(data: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    settings = sorted(data)
+    fig, axes = plt.subplots(len(settings), len(METRICS), figsize=(3.2 * len(METRICS), 2.8 * len(settings)),
+                             squeeze=False)
+    for i, s in enumerate(settings):
+        agents = sorted(data[s])
+        for j, (k, label) in enumerate(METRICS):
+            ax = axes[i][j]
+            for x, a in enumerate(agents):
+                runs = data[s][a]
+                passed = np.array([r["travel_time_s"] is not None for r in runs])
+                v = np.array([np.nan if r[k] is None else float(r[k]) for r in runs])
+                m = medians(runs)[k]
+                if m is not None:
+                    ax.bar(x, m, width=0.6, color=f"C{x}", alpha=0.35)
+                jit = (np.arange(len(v)) - (len(v) - 1) / 2) * (0.4 / max(len(v), 1))
+                ax.scatter(x + jit[passed], v[passed], s=12, color=f"C{x}", zorder=3)
+                ax.scatter(x + jit[~passed], v[~passed], s=14, facecolors="none", edgecolors=f"C{x}", zorder=3)
+            ax.set_xticks(range(len(agents)), [f"{a}\n{sum(r['travel_time_s'] is not None for r in data[s][a])}/"
+                                               f"{len(data[s][a])} passed" for a in agents], fontsize=7)
+            ax.set_title(f"setting {s}: {label}", fontsize=9)
+            ax.tick_params(labelsize=8)
+    fig.suptitle("bars: medians (travel: over runs that passed all 5; contact: all runs); dots: runs (hollow: never passed all 5)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("dir", type=Path)
+    ap.add_argument("--out", type=Path, default=None, help="default: DIR/fig45.png")
+    a = ap.parse_args(argv)
+    plot(load(a.dir), a.out or a.dir / "fig45.png")
+    print(a.out or a.dir / "fig45.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

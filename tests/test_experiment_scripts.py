@@ -1,0 +1,46 @@
+"""The experiment scripts' helpers (experiments/ is not a package: loaded from its path)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run(t, d, car, wall, overtaken=5):
+    return {"travel_time_s": t, "travel_distance_m": d, "car_contact_s": car, "wall_contact_s": wall,
+            "overtaken": overtaken}
+
+
+def test_fig45_medians_take_travel_over_finished_runs_and_contact_over_all():
+    m = _load("plot_fig45").medians([_run(100.0, 5000.0, 0.5, 2.0), _run(120.0, 6000.0, 0.1, 1.0),
+                                     _run(None, None, 3.0, 9.0, overtaken=4)])
+    assert m == {"travel_time_s": 110.0, "travel_distance_m": 5500.0, "car_contact_s": 0.5,
+                 "wall_contact_s": 2.0}
+    none = _load("plot_fig45").medians([_run(None, None, 1.0, 2.0, overtaken=3)])
+    assert none["travel_time_s"] is None and none["car_contact_s"] == 1.0
+
+
+def test_fig45_plot_is_written_and_a_bad_evaluation_file_is_named(tmp_path):
+    mod = _load("plot_fig45")
+    for agent, t in (("agent1", 90.0), ("agent2", 95.0)):
+        for sc in "AB":
+            runs = [_run(t, 4000.0, 0.2, 1.0), _run(None, None, 0.4, 3.0, overtaken=4)]
+            (tmp_path / f"{agent}.{sc}.json").write_text(json.dumps({"summary": {}, "runs": runs}))
+    assert mod.main([str(tmp_path)]) == 0
+    png = (tmp_path / "fig45.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    (tmp_path / "agent3.A.json").write_text(json.dumps({"runs": [{"travel_time_s": 1.0}]}))
+    with pytest.raises(SystemExit, match=r"agent3\.A\.json: not a `gtsjax eval --scenario A\|B --json` output"):
+        mod.main([str(tmp_path)])
+    with pytest.raises(SystemExit, match="no <agent>.A.json"):
+        mod.main([str(tmp_path / "empty")])
