@@ -4,40 +4,49 @@
 # Usage: [SEED=s] [MINUTES=m] experiments/fig45_agents.sh [total_transitions] [preset]
 # Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. The sweep is longer than a session, so it
 # resumes: a run already there continues from its checkpoint (same arguments needed), a finished
-# run is neither trained nor evaluated again. MINUTES=m stops training after m minutes of it in
-# this invocation (the checkpoint is saved; rerun the same command to go on). OVERWRITE=1 starts
-# every run afresh.
+# run is neither trained nor evaluated again, a run killed before its first checkpoint starts
+# again. MINUTES=m: no training starts or goes on after m minutes of this invocation's wall time
+# (a soft limit: start-up, the chunk in flight and the evaluations of a run that finished in time
+# still complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts
+# every run afresh (rerun without it to continue).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
-# Transitions saved in a run's checkpoint (0 without one); reads the header only.
+AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
+# Transitions saved in a run's checkpoint (0 without one), from the file's header.
 saved() {
   python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import read_metadata
 p = Path(sys.argv[1]) / 'checkpoint.safetensors'
 print(int(read_metadata(p).get('transitions', 0)) if p.exists() else 0)" "$1"
 }
-END=$([ -n "${MINUTES:-}" ] && python -c "import sys, time; print(time.time() + 60 * float(sys.argv[1]))" "$MINUTES" || true)
+END=
+if [ -n "${MINUTES:-}" ]; then
+  END=$(python -c "import math, sys, time; m = float(sys.argv[1]); assert math.isfinite(m) and m > 0
+print(time.time() + 60 * m)" "$MINUTES" 2>/dev/null) || { echo "fig45: MINUTES=$MINUTES: expected a number of minutes > 0" >&2; exit 2; }
+fi
 for agent in agent1 agent2 agent3; do
   out=$ROOT/$agent
   if [ "${OVERWRITE:-0}" = 1 ]; then mode=--overwrite
   elif [ -f "$out/checkpoint.safetensors" ]; then mode=--resume
+  elif [ -e "$out" ]; then mode=--overwrite  # killed before its first checkpoint: nothing to keep
   else mode=; fi
-  if [ "$mode" != --resume ] || [ "$(saved "$out")" -lt "$N" ]; then
+  have=$(saved "$out")
+  if [ "$mode" != --resume ] || [ "$have" -lt "$N" ]; then
     limit=()
     if [ -n "$END" ]; then
       left=$(python -c "import sys, time; print(max(0.0, (float(sys.argv[1]) - time.time()) / 60))" "$END")
       if python -c "import sys; sys.exit(float(sys.argv[1]) > 0.5)" "$left"; then
-        echo "fig45: MINUTES spent before $agent; rerun the same command to go on"; exit 0
+        echo "fig45: MINUTES spent before $agent; $AGAIN"; exit 0
       fi
       limit=(--minutes "$left")
     fi
     gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --seed "$SEED" \
-      --out "$out" --no-progress $mode "${limit[@]}"
+      --out "$out" --no-progress $mode ${limit[@]+"${limit[@]}"}
     got=$(saved "$out")
     if [ "$got" -lt "$N" ]; then
-      echo "fig45: $agent stopped at $got of $N transitions; rerun the same command to go on"; exit 0
+      echo "fig45: $agent stopped at $got of $N transitions; $AGAIN"; exit 0
     fi
   fi
   for sc in A B; do
@@ -49,3 +58,4 @@ for agent in agent1 agent2 agent3; do
   done
 done
 python experiments/summarise.py fig45 "$ROOT"
+python experiments/plot_fig45.py "$ROOT" --out "$ROOT/overtaking_metrics.png"

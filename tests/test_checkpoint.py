@@ -194,3 +194,46 @@ def test_a_policy_whose_metadata_has_the_wrong_types_gives_one_error_naming_file
     with pytest.raises(ck.CheckpointError, match=f"{re.escape(str(path))}: metadata field '{field}.*"
                                                   f"expected {re.escape(expected)}"):
         load_policy(tmp_path)
+
+
+def test_a_sac_checkpoint_saved_with_one_actor_adam_group_resumes_with_the_same_next_step(tmp_path):
+    # Checkpoints written before the actor's optimiser had two groups hold one optax.adam state;
+    # resuming converts it so that the next update is the one the old optimiser would have made.
+    from typing import Any
+
+    import optax
+    from flax import struct
+
+    from gtsjax.rl.loop import _restore
+    from gtsjax.rl.train import PRESETS
+
+    @struct.dataclass
+    class Holder:
+        learner: Any
+
+    cfg = dataclasses.replace(PRESETS["smoke"], hidden=(8, 8))
+    lcfg = cfg.learner_config()
+    s = sac.sac_init(jax.random.key(0), lcfg, 5, 2)
+    batch = replay.Transition(obs=jnp.ones((16, 5)) * 0.1, action=jnp.zeros((16, 2)) + 0.2,
+                              reward=jnp.ones(16), next_obs=jnp.ones((16, 5)) * 0.2,
+                              terminated=jnp.zeros(16, bool), truncated=jnp.zeros(16, bool))
+    for i in range(4):
+        s, _ = sac.sac_update(jax.random.key(i), s, batch, lcfg)
+    groups = {g: m.inner_state[0] for g, m in s.actor_opt_state.inner_states.items()}
+    assert int(groups["policy"].count) == int(groups["exploration"].count) == 4
+    merged = lambda f: {k: getattr(groups["exploration" if k == "log_std" else "policy"], f)[k] for k in s.actor_params}
+    legacy = (optax.ScaleByAdamState(count=groups["policy"].count, mu=merged("mu"), nu=merged("nu")), optax.EmptyState())
+    assert jax.tree.structure(legacy) == jax.tree.structure(sac.legacy_actor_opt_state(s.actor_params, lcfg))
+    p = tmp_path / "old.safetensors"
+    ck.save(p, Holder(learner=s.replace(actor_opt_state=legacy)))
+    with pytest.raises(ck.CheckpointError, match="first difference"):  # the plain restore refuses it
+        ck.restore(p, Holder(learner=s))
+    logged = []
+    got = _restore(p, Holder(learner=sac.sac_init(jax.random.key(7), lcfg, 5, 2)), cfg, log=logged.append)
+    assert "converted to the two-group layout" in logged[0]
+    assert_bit_identical(got.learner, s)
+    # The converted state's next step is the old single-group Adam's.
+    g = jax.tree.map(lambda x: jnp.full_like(x, 0.3), s.actor_params)
+    u_old, _ = optax.adam(lcfg.lr).update(g, legacy, s.actor_params)
+    u_new, _ = sac._optimizers(lcfg)[0].update(g, got.learner.actor_opt_state, s.actor_params)
+    assert_bit_identical(u_new, u_old)

@@ -53,8 +53,8 @@ except ImportError as e:  # one clear line instead of a bare traceback deep in b
     raise ImportError("gtsjax.env.brax_env needs brax: pip install 'gtsjax[brax]' "
                       f"(brax==0.14.2, mujoco==3.3.7, mujoco-mjx==3.3.7); import failed: {e}") from e
 
-from gtsjax.env.gymnasium_env import _world
 from gtsjax.env.rewards import RewardParams
+from gtsjax.env.world import adapter_world
 from gtsjax.sensors.observation import OBS_DIM
 
 NEVER = np.iinfo(np.int32).max  # the core's own time limit, off: brax's EpisodeWrapper owns episodes
@@ -86,7 +86,7 @@ class BraxEnv(_BraxBase):
     def __init__(self, track="expressway", n_opponents: int = 0, scenario: str = "stage1",
                  substeps: int | None = None, reward: RewardParams | None = None, vehicle=None):
         # the same world the Gymnasium adapters build, one group, the core's time limit off
-        self.core, self.params = _world(track, 1, n_opponents, scenario, NEVER, substeps, reward, vehicle)
+        self.core, self.params = adapter_world(track, 1, n_opponents, scenario, NEVER, substeps, reward, vehicle)
         self._act_scale = jnp.array([self.params.vehicle.max_steer, 1.0], jnp.float32)
 
     @property

@@ -32,25 +32,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from gtsjax.env.rewards import RewardParams
-from gtsjax.env.world import Env
+from gtsjax.env.world import adapter_world
 from gtsjax.sensors.observation import OBS_DIM
 
 ENV_ID = "gtsjax/Racing-v0"
 _LAP_KEYS = ("lap_time", "lap_wall_time")  # NaN in the core's info unless a lap ends this step
-
-
-def _world(track, num_envs: int, n_opponents: int, scenario: str, max_steps: int, substeps, reward, vehicle):
-    """(Env, EnvParams) of `num_envs` groups (one simulator) on `track` (a name or a Track)."""
-    from gtsjax.track import get_track
-
-    if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-        raise ValueError(f"num_envs: expected an int >= 1, got {num_envs!r}")
-    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
-        raise ValueError(f"max_steps: expected an int >= 1, got {max_steps!r}")
-    tr = get_track(track) if isinstance(track, str) else track
-    env = Env.for_track(tr, n_sims=1, n_egos=int(num_envs), n_opponents=n_opponents, substeps=substeps)
-    params = env.default_params(tr, scenario=scenario, reward=reward, vehicle=vehicle, max_steps=int(max_steps))
-    return env, params
 
 
 def _spaces(params):
@@ -74,7 +60,7 @@ class _World:
     a user of `Env` compiles), the world's state and the JAX key between calls."""
 
     def __init__(self, track, num_envs, n_opponents, scenario, max_steps, substeps, reward, vehicle):
-        self.core, self.params = _world(track, num_envs, n_opponents, scenario, max_steps, substeps,
+        self.core, self.params = adapter_world(track, num_envs, n_opponents, scenario, max_steps, substeps,
                                         reward, vehicle)
         self._reset, self._step = jax.jit(self.core.reset), jax.jit(self.core.step)
         self.key = self.state = None

@@ -417,3 +417,18 @@ class Env:
             jnp.stack([state.prev_steer, state.rho_w[:, 0], state.rho_c[:, 0]], -1),
             curv,
         ], axis=-1)
+
+
+def adapter_world(track, num_envs: int, n_opponents: int, scenario: str, max_steps: int, substeps, reward, vehicle):
+    """(Env, EnvParams) of `num_envs` groups (one simulator) on `track` (a name or a Track): the world
+    the Gymnasium and brax adapters wrap, with their arguments checked (one clear ValueError)."""
+    from gtsjax.track import get_track
+
+    if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+        raise ValueError(f"num_envs: expected an int >= 1, got {num_envs!r}")
+    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+        raise ValueError(f"max_steps: expected an int >= 1, got {max_steps!r}")
+    tr = get_track(track) if isinstance(track, str) else track
+    env = Env.for_track(tr, n_sims=1, n_egos=int(num_envs), n_opponents=n_opponents, substeps=substeps)
+    params = env.default_params(tr, scenario=scenario, reward=reward, vehicle=vehicle, max_steps=int(max_steps))
+    return env, params

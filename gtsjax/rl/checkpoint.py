@@ -98,7 +98,8 @@ def save(path: str | os.PathLike, tree, metadata: dict | None = None) -> None:
         _save_file(tensors, tmp, meta)
 
 
-def _read(path: str) -> tuple[dict, dict]:
+def _read_header(path: str) -> tuple[dict, list]:
+    """(safetensors metadata, leaf records) from the file's header, without reading any tensor."""
     if not os.path.exists(path):
         raise CheckpointError(f"{path}: checkpoint file not found")
     try:
@@ -107,23 +108,38 @@ def _read(path: str) -> tuple[dict, dict]:
         if meta.get("gtsjax_checkpoint") != FORMAT_VERSION:
             raise CheckpointError(
                 f"{path}: not a gtsjax checkpoint of format {FORMAT_VERSION} (found {meta.get('gtsjax_checkpoint')!r})")
-        records = json.loads(meta["leaves"])
-        tensors = safetensors.numpy.load_file(path)
+        return meta, json.loads(meta["leaves"])
     except CheckpointError:
         raise
     except Exception as e:  # safetensors raises SafetensorError / OSError / ValueError for bad files
+        raise CheckpointError(f"{path}: corrupt or unreadable checkpoint ({type(e).__name__}: {e})") from None
+
+
+def _read(path: str) -> tuple[dict, dict]:
+    meta, records = _read_header(path)
+    try:
+        tensors = safetensors.numpy.load_file(path)
+    except Exception as e:
         raise CheckpointError(f"{path}: corrupt or unreadable checkpoint ({type(e).__name__}: {e})") from None
     return meta, {"records": records, "tensors": tensors}
 
 
 def read_metadata(path: str | os.PathLike) -> dict:
-    """The user metadata dict stored by `save`."""
+    """The user metadata dict stored by `save`, from the header alone (a 1e6-transition buffer is
+    not read; `restore` checks the tensors)."""
     path = os.fspath(path)
-    meta, _ = _read(path)
+    meta, _ = _read_header(path)
     try:
         return json.loads(meta.get("user", "{}"))
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{path}: corrupt metadata ({e})") from None
+
+
+def leaf_names(path: str | os.PathLike) -> list[str]:
+    """The saved leaves' key paths (`jax.tree_util.keystr`), in order, from the header alone."""
+    path = os.fspath(path)
+    _, records = _read_header(path)
+    return [r["name"] for r in records]
 
 
 def restore(path: str | os.PathLike, template):

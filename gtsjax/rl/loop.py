@@ -152,7 +152,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
                     "--out directory or the same options")
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
-        ts = checkpoint.restore(ckpt_path, template)
+        ts = _restore(ckpt_path, template, cfg, log)
         log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))
@@ -276,6 +276,24 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     summary.update({"transitions": int(ts.transitions), "chunks": int(ts.chunk),
                     "elapsed_s": round(elapsed, 1), "last_eval": last_eval})
     return summary
+
+
+def _restore(ckpt_path: Path, template: TrainState, cfg: TrainConfig, log=print) -> TrainState:
+    """The checkpoint as a TrainState like `template`; a SAC run saved before the actor's optimiser
+    had two Adam groups (one `optax.adam`, leaf `...actor_opt_state[0].count`) is restored into
+    that layout and converted (`sac.upgrade_actor_opt_state`), so it resumes as it would have."""
+    names = checkpoint.leaf_names(ckpt_path)
+    if cfg.algo != "sac" or not any(n.endswith(".actor_opt_state[0].count") for n in names):
+        return checkpoint.restore(ckpt_path, template)
+    from gtsjax.rl import sac
+
+    lcfg = cfg.learner_config()
+    old = template.learner.replace(
+        actor_opt_state=sac.legacy_actor_opt_state(template.learner.actor_params, lcfg))
+    ts = checkpoint.restore(ckpt_path, template.replace(learner=old))
+    log(f"{ckpt_path}: actor optimiser saved as one Adam group; converted to the two-group layout")
+    return ts.replace(learner=ts.learner.replace(
+        actor_opt_state=sac.upgrade_actor_opt_state(ts.learner.actor_opt_state, ts.learner.actor_params, lcfg)))
 
 
 def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:

@@ -124,6 +124,30 @@ def _optimizers(config: SACConfig):
     return actor, optax.adam(config.lr), optax.adam(alpha_lr)
 
 
+def legacy_actor_opt_state(actor_params, config: SACConfig):
+    """The actor's optimiser state as saved before its two Adam groups (one `optax.adam` over the
+    whole actor): the template `upgrade_actor_opt_state` restores an older checkpoint into."""
+    return optax.adam(config.lr).init(actor_params)
+
+
+def upgrade_actor_opt_state(old, actor_params, config: SACConfig):
+    """A one-group actor Adam state (`legacy_actor_opt_state`'s layout) as the two-group state:
+    each group gets the shared count and its own leaves' moments, so a resumed older run takes
+    exactly the steps the old optimiser would have taken until its next exploration reset."""
+    adam_old = old[0]
+    labels = _exploration_labels(actor_params)
+    state = _optimizers(config)[0].init(actor_params)
+    inner = {}
+    for group, masked in state.inner_states.items():
+        pick = lambda tree, g=group: jax.tree.map(lambda lab, x: x if lab == g else optax.MaskedNode(), labels, tree)
+        adam = masked.inner_state[0]._replace(count=adam_old.count, mu=pick(adam_old.mu), nu=pick(adam_old.nu))
+        inner[group] = masked._replace(inner_state=(adam, *masked.inner_state[1:]))
+    new = state._replace(inner_states=inner)
+    if jax.tree.structure(new) != jax.tree.structure(state):  # optax changed its masked layout
+        raise ValueError("upgrade_actor_opt_state: the converted state does not have the optimiser's layout")
+    return new
+
+
 def _lr_decays(config: SACConfig) -> bool:
     return config.lr_decay_updates > 0 and config.lr_end is not None
 
