@@ -232,8 +232,14 @@ def test_a_sac_checkpoint_saved_with_one_actor_adam_group_resumes_with_the_same_
     got = _restore(p, Holder(learner=sac.sac_init(jax.random.key(7), lcfg, 5, 2)), cfg, log=logged.append)
     assert "converted to the two-group layout" in logged[0]
     assert_bit_identical(got.learner, s)
+    # Every leaf its own buffer: the training chunk donates the state, and one buffer in two
+    # leaves fails there ("donate the same buffer twice"; the first conversion shared the count).
+    leaves = jax.tree.leaves(got.learner)
+    assert len({x.unsafe_buffer_pointer() for x in leaves}) == len(leaves)
     # The converted state's next step is the old single-group Adam's.
     g = jax.tree.map(lambda x: jnp.full_like(x, 0.3), s.actor_params)
     u_old, _ = optax.adam(lcfg.lr).update(g, legacy, s.actor_params)
     u_new, _ = sac._optimizers(lcfg)[0].update(g, got.learner.actor_opt_state, s.actor_params)
     assert_bit_identical(u_new, u_old)
+    # (last: donating deletes the buffers)
+    jax.jit(lambda x: jax.tree.map(lambda y: y + 0, x), donate_argnums=0)(got.learner)

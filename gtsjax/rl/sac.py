@@ -140,7 +140,9 @@ def upgrade_actor_opt_state(old, actor_params, config: SACConfig):
     inner = {}
     for group, masked in state.inner_states.items():
         pick = lambda tree, g=group: jax.tree.map(lambda lab, x: x if lab == g else optax.MaskedNode(), labels, tree)
-        adam = masked.inner_state[0]._replace(count=adam_old.count, mu=pick(adam_old.mu), nu=pick(adam_old.nu))
+        # a copy each: one buffer in two leaves cannot be donated (the training chunk donates its state)
+        adam = masked.inner_state[0]._replace(count=jnp.array(adam_old.count, copy=True), mu=pick(adam_old.mu),
+                                              nu=pick(adam_old.nu))
         inner[group] = masked._replace(inner_state=(adam, *masked.inner_state[1:]))
     new = state._replace(inner_states=inner)
     if jax.tree.structure(new) != jax.tree.structure(state):  # optax changed its masked layout
