@@ -8,31 +8,38 @@
 # again. MINUTES=m: no training starts or goes on after m minutes of this invocation's wall time
 # (a soft limit: start-up, the chunk in flight and the evaluations of a run that finished in time
 # still complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts
-# every run afresh (rerun without it to continue).
+# the whole sweep afresh: the old runs/fig45* folder is moved aside (to <folder>.replaced-<time>),
+# not deleted; rerun without OVERWRITE=1 to continue the new one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
+[[ $N =~ ^[1-9][0-9]*$ ]] || { echo "fig45: total_transitions=$N: expected a positive integer (e.g. 1500000)" >&2; exit 2; }
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
 AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
 # Transitions saved in a run's checkpoint (0 without one), from the file's header.
 saved() {
-  python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import read_metadata
+  python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import CheckpointError, read_metadata
 p = Path(sys.argv[1]) / 'checkpoint.safetensors'
-print(int(read_metadata(p).get('transitions', 0)) if p.exists() else 0)" "$1"
+try: print(int(read_metadata(p).get('transitions', 0)) if p.exists() else 0)
+except (CheckpointError, TypeError, ValueError) as e: sys.exit(f'fig45: {p}: cannot read its transitions ({e})')" "$1"
 }
 END=
 if [ -n "${MINUTES:-}" ]; then
-  END=$(python -c "import math, sys, time; m = float(sys.argv[1]); assert math.isfinite(m) and m > 0
-print(time.time() + 60 * m)" "$MINUTES" 2>/dev/null) || { echo "fig45: MINUTES=$MINUTES: expected a number of minutes > 0" >&2; exit 2; }
+  END=$(python -c "import math, sys, time; m = float(sys.argv[1])
+sys.exit(1) if not (math.isfinite(m) and m > 0) else print(time.time() + 60 * m)" "$MINUTES" 2>/dev/null) || { echo "fig45: MINUTES=$MINUTES: expected a number of minutes > 0" >&2; exit 2; }
+fi
+if [ "${OVERWRITE:-0}" = 1 ] && [ -e "$ROOT" ]; then
+  aside=$ROOT.replaced-$(date +%Y%m%d-%H%M%S)
+  mv "$ROOT" "$aside"; echo "fig45: OVERWRITE=1: the earlier sweep moved to $aside"
 fi
 for agent in agent1 agent2 agent3; do
   out=$ROOT/$agent
-  if [ "${OVERWRITE:-0}" = 1 ]; then mode=--overwrite
-  elif [ -f "$out/checkpoint.safetensors" ]; then mode=--resume
+  if [ -f "$out/checkpoint.safetensors" ]; then mode=--resume
   elif [ -e "$out" ]; then mode=--overwrite  # killed before its first checkpoint: nothing to keep
   else mode=; fi
-  have=$(saved "$out")
+  have=0
+  if [ "$mode" = --resume ]; then have=$(saved "$out"); fi  # a bad checkpoint: one line, exit
   if [ "$mode" != --resume ] || [ "$have" -lt "$N" ]; then
     limit=()
     if [ -n "$END" ]; then

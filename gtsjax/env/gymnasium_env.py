@@ -61,7 +61,7 @@ class _World:
 
     def __init__(self, track, num_envs, n_opponents, scenario, max_steps, substeps, reward, vehicle):
         self.core, self.params = adapter_world(track, num_envs, n_opponents, scenario, max_steps, substeps,
-                                        reward, vehicle)
+                                               reward, vehicle)
         self._reset, self._step = jax.jit(self.core.reset), jax.jit(self.core.step)
         self.key = self.state = None
 

@@ -139,7 +139,11 @@ def leaf_names(path: str | os.PathLike) -> list[str]:
     """The saved leaves' key paths (`jax.tree_util.keystr`), in order, from the header alone."""
     path = os.fspath(path)
     _, records = _read_header(path)
-    return [r["name"] for r in records]
+    try:
+        return [str(r["name"]) for r in records]
+    except (KeyError, TypeError):
+        raise CheckpointError(f"{path}: corrupt checkpoint header (field 'leaves' is not a list of "
+                              "records with a 'name')") from None
 
 
 def restore(path: str | os.PathLike, template):

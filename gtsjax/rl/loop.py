@@ -291,9 +291,13 @@ def _restore(ckpt_path: Path, template: TrainState, cfg: TrainConfig, log=print)
     old = template.learner.replace(
         actor_opt_state=sac.legacy_actor_opt_state(template.learner.actor_params, lcfg))
     ts = checkpoint.restore(ckpt_path, template.replace(learner=old))
+    try:
+        upgraded = sac.upgrade_actor_opt_state(ts.learner.actor_opt_state, ts.learner.actor_params, lcfg)
+    except ValueError as e:
+        raise checkpoint.CheckpointError(f"{ckpt_path}: the one-group actor optimiser state cannot be "
+                                         f"converted ({e})") from None
     log(f"{ckpt_path}: actor optimiser saved as one Adam group; converted to the two-group layout")
-    return ts.replace(learner=ts.learner.replace(
-        actor_opt_state=sac.upgrade_actor_opt_state(ts.learner.actor_opt_state, ts.learner.actor_params, lcfg)))
+    return ts.replace(learner=ts.learner.replace(actor_opt_state=upgraded))
 
 
 def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
