@@ -24,17 +24,23 @@ METRICS = (("travel_time_s", "travel time (s)"), ("travel_distance_m", "travel d
 
 def load(root: Path) -> dict:
     """{setting: {agent: [run dicts]}} from DIR/*.[AB].json; a clear error for a bad file."""
+    if not root.is_dir():
+        raise SystemExit(f"{root}: not a directory")
     out: dict = {}
     for f in sorted(root.glob("*.[AB].json")):
-        agent, setting = f.name.split(".")[:2]
+        agent, setting, _ = f.name.rsplit(".", 2)
         try:
-            runs = json.loads(f.read_text())["runs"]
+            d = json.loads(f.read_text())
+            runs = d["runs"]
+            scenario = d.get("summary", {}).get("scenario", setting)
+            if scenario != setting:
+                raise ValueError(f"summary.scenario is {scenario!r}, the file name says {setting!r}")
             for r in runs:
                 for k, _ in METRICS[2:]:
                     float(r[k])
                 for k, _ in METRICS[:2]:  # None: the run never led all five
                     None if r["travel_time_s"] is None else float(r[k])
-        except (OSError, ValueError, KeyError, TypeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise SystemExit(f"{f}: not a `gtsjax eval --scenario A|B --json` output ({type(e).__name__}: {e}); "
                              "expected 'runs', each with " + ", ".join(k for k, _ in METRICS))
         out.setdefault(setting, {})[agent] = runs
@@ -44,13 +50,11 @@ def load(root: Path) -> dict:
 
 
 def medians(runs: list) -> dict:
-    """{metric: median or None}, as `gtsjax eval`'s summary: travel time and distance over the runs
-    that passed all five (None if none did), contact times over all runs."""
-    import numpy as np
+    """{metric: median or None}: `gtsjax eval`'s summary (`gtsjax.evaluation.overtaking_summary`)."""
+    from gtsjax.evaluation import overtaking_summary
 
-    done = [r for r in runs if r["travel_time_s"] is not None]
-    return {k: (float(np.median([float(r[k]) for r in (done if i < 2 else runs)])) if (done if i < 2 else runs)
-                else None) for i, (k, _) in enumerate(METRICS)}
+    summary = overtaking_summary(runs, "")
+    return {k: summary["median_" + k] for k, _ in METRICS}
 
 
 def plot(data: dict, out: Path) -> None:

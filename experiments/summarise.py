@@ -24,7 +24,7 @@ def fig45(root: Path):
     print("|---|---|---|---|---|---|---|")
     for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
         s = json.loads(f.read_text())["summary"]
-        agent = f.name.split(".")[0]
+        agent = f.name.rsplit(".", 2)[0]  # agent names may hold dots
         r = lambda k, nd: None if s[k] is None else round(s[k], nd)  # medians of two runs can be long floats
         print(f"| {agent} | {s['scenario']} | {s['all_five_passed']}/{s['runs']} | {r('median_travel_time_s', 1)} | "
               f"{r('median_travel_distance_m', 1)} | {r('median_car_contact_s', 2)} | {r('median_wall_contact_s', 2)} |")

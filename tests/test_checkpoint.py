@@ -243,3 +243,14 @@ def test_a_sac_checkpoint_saved_with_one_actor_adam_group_resumes_with_the_same_
     assert_bit_identical(u_new, u_old)
     # (last: donating deletes the buffers)
     jax.jit(lambda x: jax.tree.map(lambda y: y + 0, x), donate_argnums=0)(got.learner)
+
+
+def test_a_header_whose_leaf_records_are_malformed_is_one_checkpoint_error(tmp_path):
+    import safetensors.numpy
+
+    p = tmp_path / "c.safetensors"
+    safetensors.numpy.save_file({"x": np.zeros(2, np.float32)}, str(p), metadata={
+        "gtsjax_checkpoint": ck.FORMAT_VERSION, "leaves": json.dumps([{"kind": "array"}]), "user": "{}"})
+    for read in (ck.leaf_names, lambda q: ck.restore(q, {"x": jnp.zeros(2)})):
+        with pytest.raises(ck.CheckpointError, match="c.safetensors: corrupt checkpoint header"):
+            read(p)

@@ -42,5 +42,28 @@ def test_fig45_plot_is_written_and_a_bad_evaluation_file_is_named(tmp_path):
     (tmp_path / "agent3.A.json").write_text(json.dumps({"runs": [{"travel_time_s": 1.0}]}))
     with pytest.raises(SystemExit, match=r"agent3\.A\.json: not a `gtsjax eval --scenario A\|B --json` output"):
         mod.main([str(tmp_path)])
+    (tmp_path / "agent3.A.json").write_text(json.dumps({"summary": {"scenario": "B"}, "runs": []}))
+    with pytest.raises(SystemExit, match=r"agent3\.A\.json: .*summary.scenario is 'B', the file name says 'A'"):
+        mod.main([str(tmp_path)])
+    with pytest.raises(SystemExit, match="not a directory"):
+        mod.main([str(tmp_path / "missing")])
+    (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="no <agent>.A.json"):
         mod.main([str(tmp_path / "empty")])
+
+
+def test_fig45_reads_an_agent_name_with_a_dot(tmp_path):
+    runs = [_run(80.0, 4000.0, 0.2, 1.0)]
+    (tmp_path / "agent1.seed1.A.json").write_text(json.dumps({"summary": {"scenario": "A"}, "runs": runs}))
+    assert list(_load("plot_fig45").load(tmp_path)) == ["A"]
+    assert list(_load("plot_fig45").load(tmp_path)["A"]) == ["agent1.seed1"]
+
+
+def test_overtaking_summary_of_gtsjax_eval_counts_and_medians():
+    from gtsjax.evaluation import overtaking_summary
+
+    runs = [_run(100.0, 5000.0, 0.5, 2.0), _run(None, None, 3.0, 9.0, overtaken=4), _run(130.0, 6500.0, 0.1, 1.0)]
+    assert overtaking_summary(runs, "B") == {
+        "scenario": "B", "runs": 3, "all_five_passed": 2, "median_travel_time_s": 115.0,
+        "median_travel_distance_m": 5750.0, "median_car_contact_s": 0.5, "median_wall_contact_s": 2.0}
+    assert overtaking_summary([_run(None, None, 1.0, 2.0, overtaken=2)], "A")["median_travel_time_s"] is None

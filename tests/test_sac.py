@@ -542,9 +542,9 @@ def test_reset_exploration():
 
 
 def test_reinitialised_exploration_head_takes_fresh_adam_steps():
-    # Regression: with one Adam count for the whole actor, the zeroed head moments met a count of
-    # hundreds, so bias correction was ~1 and the first steps were ~3-6x lr. A fresh Adam's first
-    # step is lr * g / (|g| + eps): at most lr per element, and ~lr where |g| >> eps.
+    # Regression: with one Adam count for the whole actor, the zeroed head moments met the count
+    # of the updates before (200 here: the first step was 1.35 lr; ~1e5 in a curriculum run, up to
+    # 6.5 lr). A fresh Adam's first step is lr * g / (|g| + eps): at most lr per element.
     s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
     for i in range(200):
         s, _ = sac.sac_update(jax.random.key(i), s, make_batch(i), TINY)

@@ -153,3 +153,16 @@ def overtaking(policy_apply, pparams, params, env: Env, steps: int = 1500, key=N
             "overtaken": int(np.sum(ahead[-1, g] & act[g])),
         })
     return {"runs": out}
+
+
+def overtaking_summary(runs: list, scenario: str) -> dict:
+    """The paper's four metrics over repeated runs of `overtaking`: travel time and distance are
+    medians over the runs that led all five cars (only those have them; None if none did), contact
+    times medians over all runs."""
+    done = [r for r in runs if r["travel_time_s"] is not None]
+    med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None
+    return {"scenario": scenario, "runs": len(runs), "all_five_passed": len(done),
+            "median_travel_time_s": med(done, "travel_time_s"),
+            "median_travel_distance_m": med(done, "travel_distance_m"),
+            "median_car_contact_s": med(runs, "car_contact_s"),
+            "median_wall_contact_s": med(runs, "wall_contact_s")}

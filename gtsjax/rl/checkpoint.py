@@ -108,7 +108,13 @@ def _read_header(path: str) -> tuple[dict, list]:
         if meta.get("gtsjax_checkpoint") != FORMAT_VERSION:
             raise CheckpointError(
                 f"{path}: not a gtsjax checkpoint of format {FORMAT_VERSION} (found {meta.get('gtsjax_checkpoint')!r})")
-        return meta, json.loads(meta["leaves"])
+        records = json.loads(meta["leaves"])
+        if not (isinstance(records, list) and all(
+                isinstance(r, dict) and isinstance(r.get("name"), str) and {"kind", "dtype", "shape", "crc32"} <= r.keys()
+                for r in records)):
+            raise CheckpointError(f"{path}: corrupt checkpoint header (field 'leaves' is not a list of leaf "
+                                  "records with name, kind, dtype, shape and crc32)")
+        return meta, records
     except CheckpointError:
         raise
     except Exception as e:  # safetensors raises SafetensorError / OSError / ValueError for bad files
@@ -139,11 +145,7 @@ def leaf_names(path: str | os.PathLike) -> list[str]:
     """The saved leaves' key paths (`jax.tree_util.keystr`), in order, from the header alone."""
     path = os.fspath(path)
     _, records = _read_header(path)
-    try:
-        return [str(r["name"]) for r in records]
-    except (KeyError, TypeError):
-        raise CheckpointError(f"{path}: corrupt checkpoint header (field 'leaves' is not a list of "
-                              "records with a 'name')") from None
+    return [r["name"] for r in records]  # (_read_header checked the records)
 
 
 def restore(path: str | os.PathLike, template):

@@ -251,10 +251,9 @@ def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
 def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> dict:
     """Settings A/B: `runs` repetitions from different starts; the paper's four metrics."""
     import jax.numpy as jnp
-    import numpy as np
 
     from gtsjax.env import Env
-    from gtsjax.evaluation import overtaking
+    from gtsjax.evaluation import overtaking, overtaking_summary
     from gtsjax.rl.policy import load_policy
     from gtsjax.rl.train import trained_substeps, trained_vehicle
     from gtsjax.track import get_track
@@ -265,13 +264,7 @@ def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> d
     params = env.default_params(track, scenario=scenario, max_steps=100000, vehicle=trained_vehicle(meta))
     params = params.replace(scenario=params.scenario.replace(ego_speed=jnp.full(2, 20.0, jnp.float32)))
     res = overtaking(apply, pparams, params, env, steps=3000)
-    done = [r for r in res["runs"] if r["travel_time_s"] is not None]
-    summary = {"scenario": scenario, "runs": runs, "all_five_passed": len(done),
-               "median_travel_time_s": float(np.median([r["travel_time_s"] for r in done])) if done else None,
-               "median_travel_distance_m": float(np.median([r["travel_distance_m"] for r in done])) if done else None,
-               "median_car_contact_s": float(np.median([r["car_contact_s"] for r in res["runs"]])),
-               "median_wall_contact_s": float(np.median([r["wall_contact_s"] for r in res["runs"]]))}
-    return {"summary": summary, **res}
+    return {"summary": overtaking_summary(res["runs"], scenario), **res}
 
 
 def cmd_eval(args):
