@@ -17,7 +17,7 @@
 # machine (default: all at once); OVERWRITE=1 replaces runs already in $OUT (otherwise refused).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. .venv/bin/activate
+. experiments/venv.sh .
 OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 MIN=${1:-30}; shift || true
 SEEDS=${*:-0 1 2}

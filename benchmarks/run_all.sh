@@ -3,7 +3,7 @@
 # docs/benchmarks.md by hand with the machine they ran on. Run on an otherwise idle machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. .venv/bin/activate
+. experiments/venv.sh .
 mkdir -p benchmarks/results
 lscpu | grep -E "Model name|^CPU\(s\)" > benchmarks/results/machine.txt || true
 gtsjax bench sim --json | tee benchmarks/results/sim.json

@@ -6,7 +6,7 @@
 # OVERWRITE=1 replaces them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. .venv/bin/activate
+. experiments/venv.sh .
 OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 N=${1:-1000000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 ROOT=runs/fig3$([ "$SEED" = 0 ] || echo "_seed$SEED")

@@ -12,7 +12,7 @@
 # not deleted; rerun without OVERWRITE=1 to continue the new one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. .venv/bin/activate
+. experiments/venv.sh .
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 [[ $N =~ ^[1-9][0-9]*$ ]] || { echo "fig45: total_transitions=$N: expected a positive integer (e.g. 1500000)" >&2; exit 2; }
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")

@@ -2,14 +2,8 @@
 # Set up (venv + pinned install) and run the main job on the default track with the CPU preset.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PY=${PYTHON:-python3}
-if [ ! -x .venv/bin/python ]; then
-  "$PY" -m venv .venv
-fi
-. .venv/bin/activate
+. experiments/venv.sh .
 OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
-python -m pip install -q --upgrade pip >/dev/null
-python -m pip install -q -e .
 OUT=${OUT:-runs/main}
 MINUTES=${MINUTES:-30}
 # Stage-1 SAC (racing reward, no opponents) with the CPU preset for $MINUTES minutes of training,

@@ -4,7 +4,7 @@
 # A rerun refuses the runs already in runs/table2; OVERWRITE=1 replaces them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. .venv/bin/activate
+. experiments/venv.sh .
 OW=$([ "${OVERWRITE:-0}" = 1 ] && echo --overwrite || true)  # OVERWRITE=1 replaces earlier runs
 MIN=${1:-30}; PRESET=${2:-cpu}
 for algo in sac td3; do

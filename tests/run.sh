@@ -2,13 +2,7 @@
 # Set up (venv + pinned install) and run the test suite. Used by the README and by .ci/run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PY=${PYTHON:-python3}
-if [ ! -x .venv/bin/python ]; then
-  "$PY" -m venv .venv
-fi
-. .venv/bin/activate
-python -m pip install -q --upgrade pip >/dev/null
-python -m pip install -q -e ".[test]"
+. experiments/venv.sh ".[test]"
 # Independent MCAP reader for tests/test_logging.py (pinned by tests/js/package-lock.json).
 if command -v npm >/dev/null 2>&1 && [ ! -d tests/js/node_modules/@mcap/core ]; then
   (cd tests/js && npm ci --no-audit --no-fund --silent) || echo "run.sh: npm ci failed; the @mcap/core test will be skipped" >&2

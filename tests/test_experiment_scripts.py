@@ -67,3 +67,35 @@ def test_overtaking_summary_of_gtsjax_eval_counts_and_medians():
         "scenario": "B", "runs": 3, "all_five_passed": 2, "median_travel_time_s": 115.0,
         "median_travel_distance_m": 5750.0, "median_car_contact_s": 0.5, "median_wall_contact_s": 2.0}
     assert overtaking_summary([_run(None, None, 1.0, 2.0, overtaken=2)], "A")["median_travel_time_s"] is None
+
+
+def test_venv_setup_installs_the_spec_it_is_given_not_the_calling_scripts_arguments(tmp_path):
+    # A sourced file without arguments would see the caller's "$1" (fig3_curriculum.sh 1000000 ...).
+    import os
+    import subprocess
+
+    bin_dir = tmp_path / ".venv" / "bin"
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python").write_text("#!/bin/sh\n")
+    (bin_dir / "python").chmod(0o755)
+    (bin_dir / "activate").write_text('python() { echo "python $*" >> "$LOG"; }\n')
+    log = tmp_path / "log"
+    script = 'set -euo pipefail; set -- 1000000 cpu; . "$VENV_SH" ".[test]"; echo "$1 $2"'
+    out = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True, text=True, check=True,
+                         env={**os.environ, "LOG": str(log), "VENV_SH": str(ROOT / "experiments" / "venv.sh")})
+    assert out.stdout.strip() == "1000000 cpu"  # the caller's arguments are left as they were
+    assert log.read_text().splitlines() == ["python -m pip install -q --upgrade pip",
+                                            "python -m pip install -q -e .[test]"]
+
+
+def test_every_run_script_sets_up_the_venv_itself():
+    # The paper's sweeps must run on a fresh checkout like the README's two commands.
+    import re
+
+    scripts = sorted([*ROOT.glob("experiments/*.sh"), *ROOT.glob("benchmarks/*.sh"), ROOT / "tests" / "run.sh"])
+    scripts = [p for p in scripts if p.name != "venv.sh"]
+    assert len(scripts) >= 7
+    for p in scripts:
+        text = p.read_text()
+        assert re.search(r"^\. experiments/venv\.sh \S+$", text, re.M), f"{p.relative_to(ROOT)} does not source venv.sh with a spec"
+        assert ". .venv/bin/activate" not in text, p

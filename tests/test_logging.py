@@ -201,12 +201,7 @@ def test_cli_record_policy_dir_errors(tmp_path, capsys):
     rc = main(["record", "--driver", str(tmp_path), "--out", str(tmp_path / "o.mcap")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1
-    try:
-        import gtsjax.rl.policy  # noqa: F401
-    except ImportError:
-        assert "no trained-policy support yet" in err
-    else:
-        assert "no trained policy here" in err  # an empty directory
+    assert "no trained policy here" in err  # an empty directory
 
 
 # ---------------------------------------------------------------------------- recorded logs

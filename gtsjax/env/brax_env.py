@@ -1,7 +1,7 @@
 """brax adapter over the pure env core (`gtsjax.env.Env`): one learning car (plus `n_opponents`
 AI cars) as a `brax.envs.base.Env`, so brax's trainers and wrappers run on our simulator.
 
-    from gtsjax.env.brax_env import BraxEnv       # needs the `brax` extra: pip install gtsjax[brax]
+    from gtsjax.env.brax_env import BraxEnv       # needs the `brax` extra: pip install -e '.[brax]'
     from brax.training.agents.sac import train as brax_sac
     env = BraxEnv(track="expressway")
     make_policy, params, metrics = brax_sac.train(environment=env, num_timesteps=..., episode_length=1000, ...)
@@ -50,7 +50,7 @@ try:
         from brax.envs.base import State, Wrapper
         from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 except ImportError as e:  # one clear line instead of a bare traceback deep in brax
-    raise ImportError("gtsjax.env.brax_env needs brax: pip install 'gtsjax[brax]' "
+    raise ImportError("gtsjax.env.brax_env needs brax: pip install -e '.[brax]' in the gtsjax checkout "
                       f"(brax==0.14.2, mujoco==3.3.7, mujoco-mjx==3.3.7); import failed: {e}") from e
 
 from gtsjax.env.rewards import RewardParams

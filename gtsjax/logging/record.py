@@ -125,22 +125,14 @@ def resolve_ego(spec: str) -> tuple[Callable, dict]:
         raise _user_error(f"--driver {spec}: expected 'ai', 'random' or a directory with a trained policy")
     if not d.is_dir():
         raise _user_error(f"--driver {spec}: a trained policy is a directory, not a file")
-    try:
-        from gtsjax.rl.policy import load_policy
-    except ImportError:
-        raise _user_error(f"--driver {spec}: no trained-policy support yet "
-                          "(gtsjax.rl.policy.load_policy is not available)") from None
-    loaded = load_policy(d)
-    if isinstance(loaded, tuple):  # gtsjax.rl.policy: (policy_apply, pparams, meta)
-        apply, pparams, pmeta = loaded
+    from gtsjax.rl.policy import load_policy
 
-        def pol(key, obs):
-            return apply(pparams, obs)
+    apply, pparams, pmeta = load_policy(d)
 
-        ident = {k: v for k, v in dict(pmeta).items() if _jsonable(v)}
-    else:  # a callable policy(key, obs) with an optional `identity`
-        pol = loaded
-        ident = dict(getattr(pol, "identity", None) or {})
+    def pol(key, obs):
+        return apply(pparams, obs)
+
+    ident = {k: v for k, v in dict(pmeta).items() if _jsonable(v)}
     ident.update({"kind": "policy", "path": str(d.resolve()), "sha256": _dir_digest(d)})
 
     def ego(key, state, obs, params):

@@ -22,7 +22,8 @@ def register(sub):
     t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     t.add_argument("--curriculum", choices=["none", "agent1", "agent2", "agent3", "standard"],
-                   default="none", help="paper curriculum (stage lengths split total-steps 1:1:1)")
+                   default="none", help="paper curriculum: agent1 two stages (total-steps split 1:1), agent2/agent3 three (1:1:1), "
+                        "standard one stage of the overtaking reward")
     t.add_argument("--c-w", type=float, default=None,
                    help="wall-contact weight c_w of Eq. (1) for stage-1 training (default: the preset's; "
                         "paper 0.005, cpu preset 0.02)")
