@@ -85,7 +85,7 @@ def test_venv_setup_installs_the_spec_it_is_given_not_the_calling_scripts_argume
                          env={**os.environ, "LOG": str(log), "VENV_SH": str(ROOT / "experiments" / "venv.sh")})
     assert out.stdout.strip() == "1000000 cpu"  # the caller's arguments are left as they were
     assert log.read_text().splitlines() == ["python -m pip install -q --upgrade pip",
-                                            "python -m pip install -q -e .[test]"]
+                                            "python -m pip install -q -c constraints.txt -e .[test]"]
 
 
 def test_every_run_script_sets_up_the_venv_itself():
@@ -99,3 +99,21 @@ def test_every_run_script_sets_up_the_venv_itself():
         text = p.read_text()
         assert re.search(r"^\. experiments/venv\.sh \S+$", text, re.M), f"{p.relative_to(ROOT)} does not source venv.sh with a spec"
         assert ". .venv/bin/activate" not in text, p
+
+
+def test_constraints_pin_every_direct_dependency_at_the_pyproject_version():
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    pins = [*project["dependencies"], *[d for ds in project["optional-dependencies"].values() for d in ds]]
+    locked = {}
+    for line in (ROOT / "constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, version = line.split("==")
+            locked[re.sub(r"[-_.]+", "-", name).lower()] = version
+    direct = [p for p in pins if not p.startswith("gtsjax")]
+    assert len(direct) >= 20
+    for p in direct:
+        name, version = p.split("==")
+        assert locked.get(re.sub(r"[-_.]+", "-", name).lower()) == version, f"constraints.txt disagrees with pyproject on {p}"
