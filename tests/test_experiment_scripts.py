@@ -69,23 +69,66 @@ def test_overtaking_summary_of_gtsjax_eval_counts_and_medians():
     assert overtaking_summary([_run(None, None, 1.0, 2.0, overtaken=2)], "A")["median_travel_time_s"] is None
 
 
-def test_venv_setup_installs_the_spec_it_is_given_not_the_calling_scripts_arguments(tmp_path):
-    # A sourced file without arguments would see the caller's "$1" (fig3_curriculum.sh 1000000 ...).
+def _fake_venv(root, python_ok=True):
+    """A .venv whose python only passes (or fails) the version check and whose `python` command,
+    once activated, logs its arguments instead of running pip."""
+    bin_dir = root / ".venv" / "bin"
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python").write_text(f"#!/bin/sh\nexit {0 if python_ok else 1}\n")
+    (bin_dir / "python").chmod(0o755)
+    (bin_dir / "activate").write_text('python() { echo "python $*" >> "$LOG"; }\n')
+
+
+def _source_venv(root, spec, extra_env=None):
     import os
     import subprocess
 
-    bin_dir = tmp_path / ".venv" / "bin"
-    bin_dir.mkdir(parents=True)
-    (bin_dir / "python").write_text("#!/bin/sh\n")
-    (bin_dir / "python").chmod(0o755)
-    (bin_dir / "activate").write_text('python() { echo "python $*" >> "$LOG"; }\n')
-    log = tmp_path / "log"
-    script = 'set -euo pipefail; set -- 1000000 cpu; . "$VENV_SH" ".[test]"; echo "$1 $2"'
-    out = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True, text=True, check=True,
-                         env={**os.environ, "LOG": str(log), "VENV_SH": str(ROOT / "experiments" / "venv.sh")})
-    assert out.stdout.strip() == "1000000 cpu"  # the caller's arguments are left as they were
-    assert log.read_text().splitlines() == ["python -m pip install -q --upgrade pip",
-                                            "python -m pip install -q -c constraints.txt -e .[test]"]
+    script = f'set -euo pipefail; set -- 1000000 cpu; . "$VENV_SH" "{spec}"; echo "$1 $2"'
+    env = {**os.environ, "LOG": str(root / "log"), "VENV_SH": str(ROOT / "experiments" / "venv.sh"), **(extra_env or {})}
+    return subprocess.run(["bash", "-c", script], cwd=root, capture_output=True, text=True, env=env)
+
+
+def _pip_calls(root):
+    log = root / "log"
+    calls = log.read_text().splitlines() if log.exists() else []
+    log.unlink(missing_ok=True)
+    return calls
+
+
+def test_venv_setup_installs_the_spec_once_and_again_only_when_the_pins_change(tmp_path):
+    (tmp_path / "pyproject.toml").write_text("[project]\n")
+    (tmp_path / "constraints.txt").write_text("numpy==2.4.6\n")
+    _fake_venv(tmp_path)
+    out = _source_venv(tmp_path, ".[test]")
+    assert out.returncode == 0 and out.stdout.strip() == "1000000 cpu"  # the caller's arguments are kept
+    assert _pip_calls(tmp_path) == ["python -m pip install -q pip==26.3.1",
+                                    "python -m pip install -q -c constraints.txt -e .[test]"]
+    assert _source_venv(tmp_path, ".[test]").returncode == 0 and _pip_calls(tmp_path) == []
+    assert _source_venv(tmp_path, ".").returncode == 0 and _pip_calls(tmp_path) == []  # .[test] covers .
+    (tmp_path / "constraints.txt").write_text("numpy==2.4.7\n")
+    assert _source_venv(tmp_path, ".").returncode == 0
+    assert _pip_calls(tmp_path)[-1] == "python -m pip install -q -c constraints.txt -e ."
+    assert _source_venv(tmp_path, ".[test]").returncode == 0 and len(_pip_calls(tmp_path)) == 2  # . does not cover .[test]
+
+
+def test_venv_setup_creates_a_missing_venv_with_PYTHON_and_refuses_an_old_one(tmp_path):
+    (tmp_path / "pyproject.toml").write_text("[project]\n")
+    (tmp_path / "constraints.txt").write_text("")
+    maker = tmp_path / "fake-python"
+    maker.write_text(f"#!/bin/bash\n[ \"$*\" = \"-m venv .venv\" ] && cd {tmp_path} && "
+                     f"mkdir -p .venv/bin && printf '#!/bin/sh\\nexit 0\\n' > .venv/bin/python && "
+                     f"chmod +x .venv/bin/python && echo 'python() {{ :; }}' > .venv/bin/activate\n")
+    maker.chmod(0o755)
+    out = _source_venv(tmp_path, ".", {"PYTHON": str(maker)})
+    assert out.returncode == 0 and (tmp_path / ".venv" / "gtsjax-installed").read_text().endswith(" .\n")
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("pyproject.toml", "constraints.txt"):
+        (old / name).write_text("")
+    _fake_venv(old, python_ok=False)
+    out = _source_venv(old, ".")
+    assert out.returncode == 2 and out.stdout == "" and "not a Python >= 3.11 venv" in out.stderr
+    assert out.stderr.count("\n") == 1 and _pip_calls(old) == []
 
 
 def test_every_run_script_sets_up_the_venv_itself():
@@ -97,7 +140,11 @@ def test_every_run_script_sets_up_the_venv_itself():
     assert len(scripts) >= 7
     for p in scripts:
         text = p.read_text()
-        assert re.search(r"^\. experiments/venv\.sh \S+$", text, re.M), f"{p.relative_to(ROOT)} does not source venv.sh with a spec"
+        src = re.search(r"^\. experiments/venv\.sh (\S+)$", text, re.M)
+        assert src, f"{p.relative_to(ROOT)} does not source venv.sh with a spec"
+        assert src.group(1) == ('".[test]"' if p.name == "run.sh" else "."), p
+        cd = text.find('cd "$(dirname "$0")/.."')
+        assert 0 <= cd < src.start(), f"{p.relative_to(ROOT)}: venv.sh must be sourced from the repository root"
         assert ". .venv/bin/activate" not in text, p
 
 

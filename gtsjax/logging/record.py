@@ -6,14 +6,12 @@ encoding and writing overlap the stepping. The writer is flushed every `flush_ev
 killed recorder leaves a file from which every message up to the last flush is read back.
 
 Ego drivers (`--driver`):
-  ai      the opponents' AI driver (`gtsjax.opponents.ai.ai_driver` when present, else the
-          scripted line follower) driving the ego as well;
+  ai      the opponents' AI driver (`gtsjax.opponents.ai.ai_driver`) driving the ego as well;
   random  uniform random actions over the action box (steer +-max_steer, throttle/brake +-1);
-  DIR     a trained policy, loaded by `gtsjax.rl.policy.load_policy(DIR)`: either its
+  DIR     a trained policy, loaded by `gtsjax.rl.policy.load_policy(DIR)` as
           `(policy_apply, pparams, meta)` with `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env
-          actions (deterministic), or a callable `policy(key, obs) -> (G, 2)` with an optional
-          `identity` dict. The identity in the log is the policy's metadata + the directory's
-          path and SHA-256.
+          actions (deterministic). The identity in the log is the policy's metadata + the
+          directory's path and SHA-256.
 
 Randomness: key = PRNGKey(seed); k_reset, k_run = split(key). Episode e resets with
 fold_in(k_reset, e); its step t (1-based) uses fold_in(fold_in(k_run, e), t), split into the
@@ -70,15 +68,9 @@ def _import(ref: str):
 
 
 def opponent_driver_ref() -> str:
-    """'module:function' of the opponents' driver: the AI driver when it exists."""
-    try:
-        from gtsjax.opponents import ai  # noqa: F401
-
-        if hasattr(ai, "ai_driver"):
-            return "gtsjax.opponents.ai:ai_driver"
-    except ImportError:
-        pass
-    return "gtsjax.opponents.scripted:scripted_driver"
+    """'module:function' of the opponents' driver, the built-in AI (stored in the log, so that a
+    replay re-simulates with the driver the recording used)."""
+    return "gtsjax.opponents.ai:ai_driver"
 
 
 def driver_params_ref(opp_ref: str) -> str | None:
