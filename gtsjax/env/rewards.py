@@ -25,7 +25,8 @@ from gtsjax.track.geometry import wrap_progress
 class RewardParams:
     """Reward weights, all traced (a curriculum stage switch never recompiles).
 
-    c_w: wall-contact penalty weight (paper: 0.005 in stages 1-2, 0.01 in stage 3 of Agent3), s^2/m.
+    c_w: wall-contact penalty weight (paper: 0.005 in the overtaking stages, 0.01 in stage 3 of
+    Agent3; it gives none for stage 1, where we use 0.005 too), s^2/m.
     c_c: car-contact penalty weight (paper: as c_w), s^2/m.
     c_r: overtaking weight (not given in the paper; default 1.0: a metre gained on a nearby car
          counts as much as a metre of progress), dimensionless.

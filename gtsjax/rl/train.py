@@ -84,8 +84,8 @@ class TrainConfig:
     start_steps: int = 40_000
     """Transitions with uniformly random actions before the policy acts (paper: 4e4)."""
     stage1_c_w: float = 0.005
-    """c_w of Eq. (1) for stage-1 training without a curriculum (paper: 0.005; a curriculum
-    keeps the paper's weights)."""
+    """c_w of Eq. (1) for stage-1 training without a curriculum (0.005: the paper's overtaking-stage
+    weight, as it gives none for stage 1; a curriculum keeps the paper's weights)."""
     stage1_wall_margin: float = 0.0
     """Stage-1 training without a curriculum (like `stage1_c_w`, it builds the default stage;
     explicit `stages` carry their own `Stage.wall_margin`): Eq. (1)'s wall penalty also applies
