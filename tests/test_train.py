@@ -530,3 +530,67 @@ def test_no_update_runs_before_start_steps_and_then_updates_per_step_per_world_s
     ts, _ = tr.run_chunk(ts, params)
     # world steps after which >= 100 transitions are stored: 100, 104, ..., 160 (4 cars each)
     assert int(ts.learner.step) == 16 * 2
+
+
+def _tb_events(tb_dir):
+    """Every event of every event file in tb_dir, file by file in name (= opening) order."""
+    import struct
+
+    from tensorboardX.proto.event_pb2 import Event
+
+    files = []
+    for p in sorted(tb_dir.glob("events.out.tfevents.*")):
+        data, i, events = p.read_bytes(), 0, []
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            e = Event()
+            e.ParseFromString(data[i + 12:i + 12 + n])  # length, its crc, the record, its crc
+            events.append(e)
+            i += 12 + n + 4
+        files.append(events)
+    return files
+
+
+def test_resume_drops_rows_logged_after_the_checkpoint_from_csv_and_tensorboard_and_stale_temporaries(tmp_path):
+    import csv
+    import shutil
+
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    track, out = get_track("procedural:1"), tmp_path / "run"
+    per_chunk = TINY.chunk_steps * TINY.n_groups
+    kw = dict(progress=False, log=lambda *a: None)
+    train(TINY, track, out, max_chunks=2, **kw)
+    ckpt = out / "checkpoint.safetensors"
+    shutil.copy(ckpt, tmp_path / "at_chunk_2")
+    train(TINY, track, out, resume=True, max_chunks=1, **kw)
+    # As if the process had been killed after logging chunk 3 and before saving it, mid-save:
+    shutil.copy(tmp_path / "at_chunk_2", ckpt)
+    stale = out / ".checkpoint.safetensors.0123456789ab.tmp"
+    stale.write_bytes(b"\0" * 100)
+    train(TINY, track, out, resume=True, max_chunks=1, **kw)
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(r["chunk"]) for r in rows] == [1, 2, 3]
+    assert not stale.exists()
+    files = _tb_events(out / "tb")
+    assert len(files) == 3
+    starts = [e.step for e in files[-1] if e.HasField("session_log")]
+    assert starts == [2 * per_chunk + 1]  # TensorBoard drops the earlier chunk-3 points from here on
+    steps = lambda evs: [e.step for e in evs if e.HasField("summary") and e.summary.value[0].tag == "reward"]
+    assert steps(files[1]) == [3 * per_chunk] and steps(files[2]) == [3 * per_chunk]
+
+
+def test_a_second_process_training_in_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    from gtsjax.rl.loop import LOCK_FILE, train
+    from gtsjax.track import get_track
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / LOCK_FILE, "a") as held:  # what a running `gtsjax train` holds
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(checkpoint.CheckpointError, match="another process is training in this folder"):
+            train(TINY, get_track("procedural:1"), out, max_chunks=1, progress=False, log=lambda *a: None)
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing of a run was written

@@ -14,6 +14,7 @@ Run directory layout:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -22,6 +23,11 @@ import math
 import shutil
 import time
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # no flock (Windows): runs are not guarded against a second writer
+    fcntl = None
 
 import jax
 import jax.numpy as jnp
@@ -88,6 +94,36 @@ def stage1_only(cfg: TrainConfig) -> Stage:
 
 #: What a run writes into its folder (`overwrite` removes these and nothing else).
 RUN_FILES = (CKPT, POLICY_FILE, BEST_CLEAN, "config.json", "metrics.csv", "eval.json")
+#: Locked (flock) while a process trains in the folder; an empty file, left in place.
+LOCK_FILE = ".train.lock"
+
+
+@contextlib.contextmanager
+def _run_lock(out: Path):
+    """Held while a run trains in `out`: a second `train` into the same folder (a sweep started
+    twice, a --resume of a run that is still going) is refused instead of interleaving the two
+    runs' checkpoints and metrics. The lock goes with the process, however it ends."""
+    out.mkdir(parents=True, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
+    with open(out / LOCK_FILE, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise checkpoint.CheckpointError(
+                f"{out}: another process is training in this folder; wait for it to end or choose "
+                "another --out") from None
+        yield
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    """Temporary files of `atomic` writes into this run's files that a killed process left (a
+    checkpoint's is ~0.8 GB with a 1e6 buffer). Only called under the run lock, so none is being
+    written."""
+    for name in RUN_FILES:
+        for p in out.glob(f".{name}.*.tmp"):
+            p.unlink(missing_ok=True)
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -99,11 +135,20 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     wall-clock training time. Everything is saved so that `resume=True` continues bit-exactly.
     A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
-    (and nothing else) once the new run is set up.
+    (and nothing else) once the new run is set up. One process at a time trains in a folder
+    (`LOCK_FILE`); temporary files a killed run left there are removed.
     """
     out = Path(out_dir)
     if resume and overwrite:
         raise ValueError("train: resume continues the run in out_dir and overwrite replaces it: give one")
+    with _run_lock(out):
+        _remove_stale_temporaries(out)
+        return _train(cfg, track, out, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
+                      overwrite)
+
+
+def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
+           overwrite) -> dict:
     held = [f for f in (*RUN_FILES, "tb") if (out / f).exists()]
     if held and not resume and not overwrite:
         raise checkpoint.CheckpointError(
@@ -180,7 +225,12 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
 
     from tensorboardX import SummaryWriter
 
-    tb = SummaryWriter(str(out / "tb"))
+    # On resume, TensorBoard drops what an earlier process logged after the checkpoint (those
+    # chunks run again), as metrics.csv does above.
+    # The suffix: tensorboardX names event files by the second they were opened (and truncates a
+    # file of that name), so a resume started within the same second would erase the last one's.
+    tb = SummaryWriter(str(out / "tb"), purge_step=int(ts.transitions) + 1 if resume else None,
+                       filename_suffix=f".{time.time_ns()}")
     fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
               "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss", "alpha_steer",
               "alpha_throttle",
