@@ -594,3 +594,32 @@ def test_a_second_process_training_in_the_same_folder_is_refused(tmp_path):
         with pytest.raises(checkpoint.CheckpointError, match="another process is training in this folder"):
             train(TINY, get_track("procedural:1"), out, max_chunks=1, progress=False, log=lambda *a: None)
     assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing of a run was written
+
+
+def test_the_saved_clock_includes_the_chunks_evaluation_so_a_resume_counts_it(tmp_path, monkeypatch):
+    import csv
+    import time
+
+    import gtsjax.rl.loop as loop
+    from gtsjax.track import get_track
+
+    def slow_eval(track, apply, pparams, **kw):
+        time.sleep(1.0)
+        return {"lap_time_s": None, "best_lap_wall_contact_s": None, "best_clean_lap_s": None}
+
+    monkeypatch.setattr(loop, "time_trial", slow_eval)
+    cfg = dataclasses.replace(TINY, eval_every_chunks=1)
+    loop.train(cfg, get_track("procedural:1"), tmp_path, max_chunks=1, progress=False, log=lambda *a: None)
+    row = next(csv.DictReader(open(tmp_path / "metrics.csv")))
+    saved = checkpoint.read_metadata(tmp_path / "checkpoint.safetensors")["elapsed_s"]
+    assert saved >= float(row["elapsed_s"]) + 0.95  # the row is stamped before the evaluation
+
+
+def test_resume_with_other_stages_names_the_stage_and_the_option_that_differ():
+    from gtsjax.rl.loop import _stages_diff
+
+    saved = [{"name": "stage1", "transitions": 500, "c_w": 0.005}, {"name": "stage3", "transitions": 500, "c_w": 0.01}]
+    given = [{"name": "stage1", "transitions": 500, "c_w": 0.005}, {"name": "stage3", "transitions": 500, "c_w": 0.005}]
+    assert _stages_diff(saved, given) == " (stage 2 c_w: saved 0.01, given 0.005)"
+    assert _stages_diff(saved, given[:1]) == " (saved 2: stage1, stage3; given 1: stage1)"
+    assert _stages_diff("junk", given) == " (saved 'junk')"

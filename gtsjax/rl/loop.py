@@ -192,6 +192,8 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                                   if prev[field].get(k) != meta[field].get(k))
                     diff = " (" + ", ".join(f"{k}: saved {prev[field].get(k)!r}, given "
                                             f"{meta[field].get(k)!r}" for k in keys) + ")"
+                if field == "stages":
+                    diff = _stages_diff(prev[field], meta[field])
                 raise checkpoint.CheckpointError(
                     f"{ckpt_path}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
@@ -316,7 +318,10 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
                 time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
             if done or stop or int(ts.chunk) % save_every == 0:
-                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i), elapsed)
+                # The clock as of now, this chunk's evaluation included: a resumed run then counts
+                # the time a straight run would have (the row above was stamped before it).
+                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i),
+                      elapsed0 + time.perf_counter() - t_start)
             if stop:
                 break
     finally:
@@ -369,6 +374,19 @@ def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
 
 def _pparams(ts: TrainState):
     return {"actor": ts.learner.actor_params, "norm": ts.norm}
+
+
+def _stages_diff(saved, given) -> str:
+    """' (stage 3 c_w: saved 0.01, given 0.005; ...)' between two `_jsonable(stages)` lists, so a
+    resume with another --curriculum or --c-w says which option differs."""
+    if not (isinstance(saved, list) and all(isinstance(s, dict) for s in saved)):
+        return f" (saved {saved!r})"
+    if len(saved) != len(given):
+        names = lambda st: ", ".join(str(s.get("name")) for s in st)
+        return f" (saved {len(saved)}: {names(saved)}; given {len(given)}: {names(given)})"
+    parts = [f"stage {i + 1} {k}: saved {a.get(k)!r}, given {b.get(k)!r}"
+             for i, (a, b) in enumerate(zip(saved, given)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return " (" + "; ".join(parts) + ")"
 
 
 def _run_meta(meta: dict, ts: TrainState, elapsed: float) -> dict:
