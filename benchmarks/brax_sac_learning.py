@@ -19,8 +19,8 @@ temperature from 1.0 (ours 0.2) with Adam at 3e-4 (ours at lr), entropy target -
 rollouts), every car exploring (ours: 4 of 16 on the noise-free policy), a time-limit
 transition left out of the critic loss (ours bootstraps from the final observation), the
 temperature, critic and actor updates one after another (ours in one pass). `elapsed_s` of a checkpoint is the
-wall time since `train()` began less that checkpoint's own brax evaluation, as our loop reads
-its clock before its evaluation (earlier evaluations are in both).
+wall time since `train()` began less that checkpoint's own brax evaluation, as our loop's metrics
+rows read its clock before their evaluation (earlier evaluations are in both).
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ mkdir -p "$OUT"
 # Every seed's folder checked before any run starts or any log is rewritten (gtsjax train would
 # refuse too, but only after its log had been truncated).
 for s in $SEEDS; do
-  if [ -z "$OW" ] && { [ -f "$OUT/seed$s" ] || { [ -d "$OUT/seed$s" ] && [ -n "$(ls -A "$OUT/seed$s")" ]; }; }; then
+  if [ -z "$OW" ] && { [ -f "$OUT/seed$s" ] || { [ -d "$OUT/seed$s" ] && [ -n "$(ls -A "$OUT/seed$s" | grep -vx '.train.lock')" ]; }; }; then
     echo "learning.sh: $OUT/seed$s holds a run; OVERWRITE=1 replaces it, OUT=<dir> writes elsewhere" >&2
     exit 1
   fi

@@ -115,12 +115,19 @@ def test_venv_setup_creates_a_missing_venv_with_PYTHON_and_refuses_an_old_one(tm
     (tmp_path / "pyproject.toml").write_text("[project]\n")
     (tmp_path / "constraints.txt").write_text("")
     maker = tmp_path / "fake-python"
-    maker.write_text(f"#!/bin/bash\n[ \"$*\" = \"-m venv .venv\" ] && cd {tmp_path} && "
+    maker.write_text(f"#!/bin/bash\n[ \"$1\" = -c ] && exit 0\n[ \"$*\" = \"-m venv .venv\" ] && cd {tmp_path} && "
                      f"mkdir -p .venv/bin && printf '#!/bin/sh\\nexit 0\\n' > .venv/bin/python && "
                      f"chmod +x .venv/bin/python && echo 'python() {{ :; }}' > .venv/bin/activate\n")
     maker.chmod(0o755)
     out = _source_venv(tmp_path, ".", {"PYTHON": str(maker)})
     assert out.returncode == 0 and (tmp_path / ".venv" / "gtsjax-installed").read_text().endswith(" .\n")
+    too_old = tmp_path / "python3.10"
+    too_old.write_text("#!/bin/sh\nexit 1\n")  # fails the version check
+    too_old.chmod(0o755)
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    out = _source_venv(fresh, ".", {"PYTHON": str(too_old)})
+    assert out.returncode == 2 and "is not Python >= 3.11" in out.stderr and not (fresh / ".venv").exists()
     old = tmp_path / "old"
     old.mkdir()
     for name in ("pyproject.toml", "constraints.txt"):
@@ -164,3 +171,14 @@ def test_constraints_pin_every_direct_dependency_at_the_pyproject_version():
     for p in direct:
         name, version = p.split("==")
         assert locked.get(re.sub(r"[-_.]+", "-", name).lower()) == version, f"constraints.txt disagrees with pyproject on {p}"
+
+
+def test_venv_setup_stops_on_a_failed_install_and_leaves_no_stamp(tmp_path):
+    (tmp_path / "pyproject.toml").write_text("[project]\n")
+    (tmp_path / "constraints.txt").write_text("")
+    _fake_venv(tmp_path)
+    (tmp_path / ".venv" / "bin" / "activate").write_text(
+        'python() { echo "python $*" >> "$LOG"; case "$*" in *" -e "*) return 1;; esac; }\n')
+    out = _source_venv(tmp_path, ".")
+    assert out.returncode == 1 and "pip install of . failed" in out.stderr and out.stdout == ""
+    assert not (tmp_path / ".venv" / "gtsjax-installed").exists()

@@ -567,12 +567,17 @@ def test_resume_drops_rows_logged_after_the_checkpoint_from_csv_and_tensorboard_
     train(TINY, track, out, resume=True, max_chunks=1, **kw)
     # As if the process had been killed after logging chunk 3 and before saving it, mid-save:
     shutil.copy(tmp_path / "at_chunk_2", ckpt)
-    stale = out / ".checkpoint.safetensors.0123456789ab.tmp"
+    import os
+    import time
+
+    stale, fresh = out / ".checkpoint.safetensors.0123456789ab.tmp", out / ".metrics.csv.ba9876543210.tmp"
     stale.write_bytes(b"\0" * 100)
+    fresh.write_bytes(b"\0")  # a save in flight (from a process that took no lock) is left alone
+    os.utime(stale, (time.time() - 3600, time.time() - 3600))
     train(TINY, track, out, resume=True, max_chunks=1, **kw)
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(r["chunk"]) for r in rows] == [1, 2, 3]
-    assert not stale.exists()
+    assert not stale.exists() and fresh.exists()
     files = _tb_events(out / "tb")
     assert len(files) == 3
     starts = [e.step for e in files[-1] if e.HasField("session_log")]
@@ -609,10 +614,11 @@ def test_the_saved_clock_includes_the_chunks_evaluation_so_a_resume_counts_it(tm
 
     monkeypatch.setattr(loop, "time_trial", slow_eval)
     cfg = dataclasses.replace(TINY, eval_every_chunks=1)
-    loop.train(cfg, get_track("procedural:1"), tmp_path, max_chunks=1, progress=False, log=lambda *a: None)
+    summary = loop.train(cfg, get_track("procedural:1"), tmp_path, max_chunks=1, progress=False, log=lambda *a: None)
     row = next(csv.DictReader(open(tmp_path / "metrics.csv")))
     saved = checkpoint.read_metadata(tmp_path / "checkpoint.safetensors")["elapsed_s"]
     assert saved >= float(row["elapsed_s"]) + 0.95  # the row is stamped before the evaluation
+    assert summary["elapsed_s"] == round(saved, 1)  # what train prints is the saved clock
 
 
 def test_resume_with_other_stages_names_the_stage_and_the_option_that_differ():
@@ -623,3 +629,19 @@ def test_resume_with_other_stages_names_the_stage_and_the_option_that_differ():
     assert _stages_diff(saved, given) == " (stage 2 c_w: saved 0.01, given 0.005)"
     assert _stages_diff(saved, given[:1]) == " (saved 2: stage1, stage3; given 1: stage1)"
     assert _stages_diff("junk", given) == " (saved 'junk')"
+    assert _stages_diff([{"name": "s", "x": None}], [{"name": "s"}]) == ""  # no empty "()"
+
+
+def test_a_folder_whose_filesystem_refuses_flock_trains_unlocked_with_a_warning(tmp_path, monkeypatch):
+    import errno
+
+    import gtsjax.rl.loop as loop
+
+    def no_locks(f, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(loop.fcntl, "flock", no_locks)
+    said = []
+    with loop._run_lock(tmp_path / "run", said.append) as locked:
+        assert locked is False
+    assert len(said) == 1 and "No locks available" in said[0] and "nothing stops a second process" in said[0]

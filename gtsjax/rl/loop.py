@@ -99,13 +99,15 @@ LOCK_FILE = ".train.lock"
 
 
 @contextlib.contextmanager
-def _run_lock(out: Path):
+def _run_lock(out: Path, log=print):
     """Held while a run trains in `out`: a second `train` into the same folder (a sweep started
     twice, a --resume of a run that is still going) is refused instead of interleaving the two
-    runs' checkpoints and metrics. The lock goes with the process, however it ends."""
+    runs' checkpoints and metrics. The lock goes with the process, however it ends.
+    Yields whether the lock is held (False without flock: Windows, or a filesystem that refuses it).
+    """
     out.mkdir(parents=True, exist_ok=True)
     if fcntl is None:
-        yield
+        yield False
         return
     with open(out / LOCK_FILE, "a") as f:
         try:
@@ -114,16 +116,23 @@ def _run_lock(out: Path):
             raise checkpoint.CheckpointError(
                 f"{out}: another process is training in this folder; wait for it to end or choose "
                 "another --out") from None
-        yield
+        except OSError as e:  # e.g. ENOLCK on some network filesystems: train unguarded
+            log(f"{out}: no lock on {LOCK_FILE} ({e}); nothing stops a second process training here")
+            yield False
+            return
+        yield True
 
 
-def _remove_stale_temporaries(out: Path) -> None:
+def _remove_stale_temporaries(out: Path, min_age_s: float = 600.0) -> None:
     """Temporary files of `atomic` writes into this run's files that a killed process left (a
-    checkpoint's is ~0.8 GB with a 1e6 buffer). Only called under the run lock, so none is being
-    written."""
+    checkpoint's is ~0.8 GB with a 1e6 buffer). Only called under the run lock; the age check
+    also spares a save in flight by a process that took no lock (code from before the lock)."""
+    now = time.time()
     for name in RUN_FILES:
-        for p in out.glob(f".{name}.*.tmp"):
-            p.unlink(missing_ok=True)
+        for p in out.glob(f".{name}.{'[0-9a-f]' * 12}.tmp"):  # atomic.py's names
+            with contextlib.suppress(FileNotFoundError):
+                if now - p.stat().st_mtime >= min_age_s:
+                    p.unlink()
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -141,8 +150,9 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     out = Path(out_dir)
     if resume and overwrite:
         raise ValueError("train: resume continues the run in out_dir and overwrite replaces it: give one")
-    with _run_lock(out):
-        _remove_stale_temporaries(out)
+    with _run_lock(out, log) as locked:
+        if locked:
+            _remove_stale_temporaries(out)
         return _train(cfg, track, out, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
                       overwrite)
 
@@ -261,6 +271,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     prog = _Progress(n_chunks_total, int(ts.chunk), enabled=progress,
                      deadline=None if time_limit_s is None else t_start + time_limit_s)
     chunks_run = 0
+    saved_elapsed = elapsed
     try:
         while int(ts.transitions) < total:
             i = _stage_at(stages, int(ts.transitions))
@@ -320,16 +331,17 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             if done or stop or int(ts.chunk) % save_every == 0:
                 # The clock as of now, this chunk's evaluation included: a resumed run then counts
                 # the time a straight run would have (the row above was stamped before it).
-                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i),
-                      elapsed0 + time.perf_counter() - t_start)
+                saved_elapsed = elapsed0 + time.perf_counter() - t_start
+                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i), saved_elapsed)
             if stop:
                 break
     finally:
         prog.close()
         csv_f.close()
         tb.close()
+    # The clock of the last save (the last chunk always saves): the checkpoint's and policy's.
     summary.update({"transitions": int(ts.transitions), "chunks": int(ts.chunk),
-                    "elapsed_s": round(elapsed, 1), "last_eval": last_eval})
+                    "elapsed_s": round(saved_elapsed, 1), "last_eval": last_eval})
     return summary
 
 
@@ -386,7 +398,7 @@ def _stages_diff(saved, given) -> str:
         return f" (saved {len(saved)}: {names(saved)}; given {len(given)}: {names(given)})"
     parts = [f"stage {i + 1} {k}: saved {a.get(k)!r}, given {b.get(k)!r}"
              for i, (a, b) in enumerate(zip(saved, given)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-    return " (" + "; ".join(parts) + ")"
+    return " (" + "; ".join(parts) + ")" if parts else ""
 
 
 def _run_meta(meta: dict, ts: TrainState, elapsed: float) -> dict:
