@@ -22,11 +22,11 @@ _gtsjax_pip=pip==26.3.1
 _gtsjax_want="$(cat pyproject.toml constraints.txt | cksum | tr ' ' '-')-$_gtsjax_pip $1"
 _gtsjax_stamp=".venv/gtsjax-installed"
 # ".[test]" installs everything "." needs, so a venv stamped for it serves "." as well.
-if [ "$(cat "$_gtsjax_stamp" 2>/dev/null)" != "$_gtsjax_want" ] \
-   && ! { [ "$1" = . ] && [ "$(cat "$_gtsjax_stamp" 2>/dev/null)" = "${_gtsjax_want% *} .[test]" ]; }; then
+_gtsjax_have="$(cat "$_gtsjax_stamp" 2>/dev/null || true)"
+if [ "$_gtsjax_have" != "$_gtsjax_want" ] && ! { [ "$1" = . ] && [ "$_gtsjax_have" = "${_gtsjax_want% *} .[test]" ]; }; then
   # Checked here, not left to the caller's `set -e` (which ignores a failure inside an && list).
   { python -m pip install -q "$_gtsjax_pip" >/dev/null && python -m pip install -q -c constraints.txt -e "$1"; } \
     || { echo "venv.sh: pip install of $1 failed (above); .venv is left as it was stamped" >&2; return 1; }
   echo "$_gtsjax_want" > "$_gtsjax_stamp"
 fi
-unset _gtsjax_new_enough _gtsjax_pip _gtsjax_want _gtsjax_stamp
+unset _gtsjax_new_enough _gtsjax_pip _gtsjax_want _gtsjax_stamp _gtsjax_have

@@ -164,7 +164,6 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         raise checkpoint.CheckpointError(
             f"{out}: holds a training run ({', '.join(held)}); pass --resume to continue it, "
             "--overwrite to replace it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
     stages = list(stages) if stages else [stage1_only(cfg)]
     total = sum(s.transitions for s in stages)
     env = make_env(cfg, track)
@@ -198,10 +197,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             if prev.get(field) != meta[field]:
                 diff = ""
                 if field == "config" and isinstance(prev.get(field), dict):
-                    keys = sorted(k for k in set(prev[field]) | set(meta[field])
-                                  if prev[field].get(k) != meta[field].get(k))
-                    diff = " (" + ", ".join(f"{k}: saved {prev[field].get(k)!r}, given "
-                                            f"{meta[field].get(k)!r}" for k in keys) + ")"
+                    diff = " (" + ", ".join(_field_diffs(prev[field], meta[field])) + ")"
                 if field == "stages":
                     diff = _stages_diff(prev[field], meta[field])
                 raise checkpoint.CheckpointError(
@@ -388,6 +384,12 @@ def _pparams(ts: TrainState):
     return {"actor": ts.learner.actor_params, "norm": ts.norm}
 
 
+def _field_diffs(saved: dict, given: dict, label: str = "") -> list[str]:
+    """'<label><key>: saved <v>, given <w>' for each key whose values differ, in key order."""
+    return [f"{label}{k}: saved {saved.get(k)!r}, given {given.get(k)!r}"
+            for k in sorted(set(saved) | set(given)) if saved.get(k) != given.get(k)]
+
+
 def _stages_diff(saved, given) -> str:
     """' (stage 3 c_w: saved 0.01, given 0.005; ...)' between two `_jsonable(stages)` lists, so a
     resume with another --curriculum or --c-w says which option differs."""
@@ -396,8 +398,7 @@ def _stages_diff(saved, given) -> str:
     if len(saved) != len(given):
         names = lambda st: ", ".join(str(s.get("name")) for s in st)
         return f" (saved {len(saved)}: {names(saved)}; given {len(given)}: {names(given)})"
-    parts = [f"stage {i + 1} {k}: saved {a.get(k)!r}, given {b.get(k)!r}"
-             for i, (a, b) in enumerate(zip(saved, given)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    parts = [d for i, (a, b) in enumerate(zip(saved, given)) for d in _field_diffs(a, b, f"stage {i + 1} ")]
     return " (" + "; ".join(parts) + ")" if parts else ""
 
 
