@@ -300,6 +300,38 @@ def test_a_log_from_before_the_contact_coefficients_and_wall_margin_were_paramet
     np.testing.assert_array_equal(again[1]["cars"]["x"], log.episodes[1].cars["x"])
 
 
+def test_a_log_recorded_when_the_opponents_drove_the_scripted_line_still_resimulates(tmp_path, monkeypatch):
+    # Before the built-in AI, logs named gtsjax.opponents.scripted for the opponents (and the
+    # "ai" ego) and the centre line for their driver parameters; a replay imports those by name.
+    # (Recording so today once gave the scripted cars the AI's parameters, actuation delay
+    # included, under the centre line's name: the replay then drove differently.)
+    import importlib
+
+    from gtsjax.logging import RecordConfig, record, resimulate
+
+    rec = importlib.import_module("gtsjax.logging.record")  # the module (the package exports a function of that name)
+
+    scripted = "gtsjax.opponents.scripted:scripted_driver"
+    monkeypatch.setattr(rec, "opponent_driver_ref", lambda: scripted)
+    out = tmp_path / "old.mcap"
+    record(RecordConfig(out=str(out), driver="ai", scenario="stage2", episodes=1, steps=12, chunk=8, seed=3))
+    monkeypatch.undo()
+    log = read_log(out, strict=True)
+    assert log.run["opponent_driver"] == scripted and log.run["ego_driver"]["function"] == scripted
+    assert log.run["driver_params"] == "gtsjax.opponents.scripted:centre_line_driver_params"
+    again = resimulate(log)
+    for f in CAR_FIELDS:
+        np.testing.assert_array_equal(again[0]["cars"][f], log.episodes[0].cars[f], err_msg=f)
+    assert np.all(log.episodes[0].cars["speed"][-1] > 1.0)  # the scripted cars drove
+    # A stored parameter that the named code does not make (here: the AI's curvature feed-forward
+    # in a centre-line log) is refused, not dropped: the replay would drive other physics.
+    stored = log.metadata["gtsjax.params"]
+    stored[".driver.line_kappa"] = stored[".driver.line_offset"]
+    with pytest.raises(LogReadError, match=r"holds \.driver\.line_kappa, which "
+                                           r"gtsjax\.opponents\.scripted:centre_line_driver_params"):
+        resimulate(log)
+
+
 def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
     pol = pytest.importorskip("gtsjax.rl.policy")
     import jax

@@ -124,7 +124,13 @@ def test_resume_from_a_checkpoint_at_a_stage_switch_still_resets_exploration_bit
     assert meta["stage_index"] == 2 and meta["transitions"] == 320
 
 
-def test_resume_rejects_a_stage_index_outside_the_stages(tmp_path):
+@pytest.mark.parametrize("edit, msg", [
+    (lambda m: dict(m, stage_index=3), "'stage_index' is 3; expected an integer in 0..0"),
+    (lambda m: dict(m, summary=[1]), r"'summary' is \[1\]; expected an object"),
+    (lambda m: dict(m, elapsed_s="1 h"), "'elapsed_s' is '1 h'; expected a number of seconds"),
+    (lambda m: [m], "metadata is a JSON list; expected an object"),
+])
+def test_resume_rejects_metadata_of_the_wrong_kind_in_one_line(tmp_path, edit, msg):
     from gtsjax.rl.loop import train
     from gtsjax.track import get_track
 
@@ -137,9 +143,9 @@ def test_resume_rejects_a_stage_index_outside_the_stages(tmp_path):
 
     with safe_open(str(path), "numpy") as f:
         header = f.metadata()
-    header["user"] = json.dumps(dict(json.loads(header["user"]), stage_index=3))
+    header["user"] = json.dumps(edit(json.loads(header["user"])))
     save_file(load_file(str(path)), str(path), metadata=header)
-    with pytest.raises(checkpoint.CheckpointError, match="'stage_index' is 3; expected an integer in 0..0"):
+    with pytest.raises(checkpoint.CheckpointError, match=msg):
         train(cfg, track, tmp_path, progress=False, log=lambda *a: None, resume=True)
 
 
@@ -267,6 +273,64 @@ def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):
     diffs = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in
              zip(jax.tree_util.tree_leaves(pp["actor"]), jax.tree_util.tree_leaves(last["actor"]))]
     assert max(diffs) > 0  # the snapshot is chunk 3's actor, not the final one
+
+
+def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_resume(tmp_path, monkeypatch):
+    import gtsjax.rl.loop as loop
+    from gtsjax.track import get_track
+
+    def fake_eval(track, apply, pparams, **kw):  # chunk 1 drives a clean lap, chunk 2 none
+        c = 93.0 if not seen else None
+        seen.append(c)
+        return {"lap_time_s": 90.0, "best_lap_wall_contact_s": 0.0, "best_clean_lap_s": c}
+
+    monkeypatch.setattr(loop, "time_trial", fake_eval)
+    cfg, track = dataclasses.replace(TINY, eval_every_chunks=1), get_track("procedural:1")
+    kw = dict(progress=False, log=lambda *a: None)
+    seen = []
+    loop.train(cfg, track, tmp_path / "straight", max_chunks=2, **kw)
+    real = loop._save_best_clean
+
+    def killed(*a):
+        raise KeyboardInterrupt  # the process stops after the checkpoint, before this file
+
+    monkeypatch.setattr(loop, "_save_best_clean", killed)
+    seen = []
+    with pytest.raises(KeyboardInterrupt):
+        loop.train(cfg, track, tmp_path / "split", max_chunks=2, **kw)
+    assert not (tmp_path / "split" / loop.BEST_CLEAN).exists()
+    monkeypatch.setattr(loop, "_save_best_clean", real)
+    said = []
+    loop.train(cfg, track, tmp_path / "split", resume=True, max_chunks=1, progress=False, log=said.append)
+    assert any("rewritten from the checkpoint's actor" in m for m in said)
+    a, b = (tmp_path / d / loop.BEST_CLEAN for d in ("straight", "split"))
+    ma, mb = checkpoint.read_metadata(a), checkpoint.read_metadata(b)
+    assert mb.pop("elapsed_s") > 0 and ma.pop("elapsed_s") > 0  # each run's own clock
+    assert ma == mb and mb["transitions"] == TINY.chunk_steps * TINY.n_groups
+    la, lb = _leaves(a), _leaves(b)
+    assert la.keys() == lb.keys() and len(la) > 4
+    for k in la:
+        np.testing.assert_array_equal(la[k], lb[k], err_msg=k)
+    meta = checkpoint.read_metadata(tmp_path / "split" / "checkpoint.safetensors")
+    assert meta["summary"]["best_clean_transitions"] == TINY.chunk_steps * TINY.n_groups
+    assert meta["best_clean_eval"]["best_clean_lap_s"] == 93.0
+
+
+def test_resume_warns_when_metrics_csv_lacks_a_chunk_the_checkpoint_counts(tmp_path):
+    from gtsjax.rl.loop import _rows_up_to
+
+    p = tmp_path / "metrics.csv"
+    p.write_text("chunk,stage\n1,stage1\n3,stage1\n4,stage1\n")
+    said = []
+    assert [r["chunk"] for r in _rows_up_to(p, 3, said.append)] == ["1", "3"]
+    assert said == [f"warning: {p}: lacks 1 of chunks 1-3 (the first: 2); kept as it is and training goes on"]
+    said.clear()
+    p.write_text("chunk,stage\n1,stage1\n2,stage1\n1,stage1\n")
+    _rows_up_to(p, 2, said.append)
+    assert len(said) == 1 and "out of order or more than once" in said[0]
+    said.clear()
+    p.write_text("chunk,stage\n1,stage1\n2,stage1\n3,stage1\n")
+    assert len(_rows_up_to(p, 2, said.append)) == 2 and said == []
 
 
 def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_eval(tmp_path, monkeypatch):

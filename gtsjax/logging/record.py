@@ -73,12 +73,13 @@ def opponent_driver_ref() -> str:
     return "gtsjax.opponents.ai:ai_driver"
 
 
-def driver_params_ref(opp_ref: str) -> str | None:
-    """'module:function(track) -> DriverParams' that goes with an opponent driver (the racing line
-    and its speed profile for the AI; None = the centre line, `centre_line_driver_params`)."""
+def driver_params_ref(opp_ref: str) -> str:
+    """'module:function(track) -> DriverParams' that goes with an opponent driver (the racing line,
+    its speed profile and the AI's tables for the AI; the centre line for any other driver, as the
+    logs recorded before the AI existed hold)."""
     if opp_ref == "gtsjax.opponents.ai:ai_driver":
         return "gtsjax.opponents.ai:ai_driver_params"
-    return None
+    return "gtsjax.opponents.scripted:centre_line_driver_params"
 
 
 def random_driver(key, state, obs, params):
@@ -302,7 +303,7 @@ def build_metadata(cfg: RecordConfig, env, params, ego_ident: dict, opp_ref: str
         "created_ns": start_ns, "seed": cfg.seed, "scenario": cfg.scenario, "track": params.track.name,
         "episodes": cfg.episodes, "steps": cfg.steps, "dt": 0.1, "chunk": cfg.chunk,
         "n_cars": env.n_cars, "ego_driver": ego_ident, "opponent_driver": opp_ref,
-        "driver_params": dp_ref or "gtsjax.opponents.scripted:centre_line_driver_params",
+        "driver_params": dp_ref or "gtsjax.opponents.scripted:default_driver_params",
         "env": {"n_sims": env.n_sims, "n_egos": env.n_egos, "n_opponents": env.n_opponents,
                 "substeps": env.substeps, "lidar_window": env.lidar_window,
                 "wall_window": env.wall_search},
@@ -348,6 +349,14 @@ def params_from_meta(meta: dict, env, track):
         if k not in stored:
             raise io_.LogReadError(f"metadata gtsjax.params lacks {k}")
         leaves.append(jnp.asarray(io_.decode_array(stored[k])))
+    # A stored parameter the named code does not make would be dropped without a word, and the
+    # replay would drive other physics than the recording (e.g. the AI's actuation delay).
+    extra = sorted(set(stored) - {jax.tree_util.keystr(p) for p, _ in flat})
+    if extra:
+        raise io_.LogReadError(
+            f"metadata gtsjax.params holds {', '.join(extra[:4])}{' ...' if len(extra) > 4 else ''}, "
+            f"which {run['driver_params']} and scenario {run['scenario']!r} do not make: the log was "
+            "recorded by other code than this replay's")
     return jax.tree_util.tree_unflatten(treedef, leaves).replace(track=track)
 
 

@@ -136,9 +136,12 @@ def read_metadata(path: str | os.PathLike) -> dict:
     path = os.fspath(path)
     meta, _ = _read_header(path)
     try:
-        return json.loads(meta.get("user", "{}"))
+        user = json.loads(meta.get("user", "{}"))
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{path}: corrupt metadata ({e})") from None
+    if not isinstance(user, dict):
+        raise CheckpointError(f"{path}: metadata is a JSON {type(user).__name__}; expected an object")
+    return user
 
 
 def leaf_names(path: str | os.PathLike) -> list[str]:

@@ -20,6 +20,7 @@ import dataclasses
 import json
 import io
 import math
+import os
 import shutil
 import time
 from pathlib import Path
@@ -185,7 +186,8 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
 
     summary = {"first_lap_s": None, "best_eval_lap_s": None, "time_to_first_lap_s": None,
                "best_clean_lap_s": None, "time_to_first_clean_lap_s": None,
-               "best_clean_lap_at_s": None}
+               "best_clean_lap_at_s": None, "best_clean_transitions": None}
+    best_clean_eval = None  # the evaluation that drove summary's best clean lap
     if resume and not ckpt_path.exists():
         raise checkpoint.CheckpointError(f"{ckpt_path}: --resume given but there is no checkpoint")
     if resume:
@@ -207,8 +209,15 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
         ts = _restore(ckpt_path, template, cfg, log)
         log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
+        for field, kind, what in (("elapsed_s", (int, float), "a number of seconds"),
+                                  ("summary", dict, "an object"), ("best_clean_eval", (dict, type(None)), "an object")):
+            if field in prev and (not isinstance(prev[field], kind) or isinstance(prev[field], bool)):
+                raise checkpoint.CheckpointError(
+                    f"{ckpt_path}: metadata field '{field}' is {prev[field]!r}; expected {what}")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))
+        best_clean_eval = prev.get("best_clean_eval")
+        _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
         # The stage whose parameters the saved chunk ran with: a checkpoint taken at the end of
         # a chunk that crossed into the next stage must still make that switch (and its
         # exploration reset) on resume, as the straight run does before its next chunk.
@@ -223,7 +232,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     csv_path = out / "metrics.csv"
     new_csv = not csv_path.exists() or not resume
     # Read (and check) the old rows before anything in the folder changes.
-    kept = None if new_csv else _rows_up_to(csv_path, int(ts.chunk))
+    kept = None if new_csv else _rows_up_to(csv_path, int(ts.chunk), log)
     if overwrite:
         # Only now, with the new run set up: a failure before this point leaves the old run whole.
         for f in RUN_FILES:
@@ -280,6 +289,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
             t0 = time.perf_counter()
             upd0 = int(ts.learner.step)
+            new_best = evaluated = False
             ts, m = trainer.run_chunk(ts, params)
             m = {k: float(v) for k, v in m.items()}
             m["skipped_updates"] = int(ts.learner.n_skipped_updates)
@@ -293,6 +303,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
                 last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2,
                                        vehicle=cfg.vehicle(), substeps=cfg.substeps)
+                evaluated = True
                 row["eval_lap_s"] = last_eval["lap_time_s"]
                 row["eval_wall_s"] = last_eval["best_lap_wall_contact_s"]
                 row["eval_clean_lap_s"] = last_eval["best_clean_lap_s"]
@@ -304,9 +315,8 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                     if b is None or clean < b:
                         summary["best_clean_lap_s"] = clean
                         summary["best_clean_lap_at_s"] = round(elapsed, 1)
-                        # Kept so the claim can be re-checked: the policy that drove that lap.
-                        save_policy(out, ts.learner.actor_params, ts.norm,
-                                    dict(_run_meta(meta, ts, elapsed), eval=last_eval), name=BEST_CLEAN)
+                        summary["best_clean_transitions"] = int(ts.transitions)
+                        best_clean_eval, new_best = last_eval, True
                 if last_eval["lap_time_s"] is not None:
                     if summary["time_to_first_lap_s"] is None:
                         summary["time_to_first_lap_s"] = round(elapsed, 1)
@@ -324,11 +334,20 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             done = int(ts.transitions) >= total
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
                 time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
-            if done or stop or int(ts.chunk) % save_every == 0:
+            if done or stop or evaluated or int(ts.chunk) % save_every == 0:
+                # On disk before the checkpoint that counts these rows (a power loss then cannot
+                # leave the checkpoint ahead of the log).
+                os.fsync(csv_f.fileno())
                 # The clock as of now, this chunk's evaluation included: a resumed run then counts
                 # the time a straight run would have (the row above was stamped before it).
                 saved_elapsed = elapsed0 + time.perf_counter() - t_start
-                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i), saved_elapsed)
+                _save(out, ts, dict(meta, summary=summary, stage_index=stage_i,
+                                    best_clean_eval=best_clean_eval), saved_elapsed)
+                if new_best:
+                    # Kept so the claim can be re-checked: the policy that drove that lap. After
+                    # the checkpoint whose summary claims it, so that a stop between the two saves
+                    # leaves the checkpoint's own actor to rewrite it from (_repair_best_clean).
+                    _save_best_clean(out, ts, _run_meta(meta, ts, saved_elapsed), best_clean_eval)
             if stop:
                 break
     finally:
@@ -363,8 +382,30 @@ def _restore(ckpt_path: Path, template: TrainState, cfg: TrainConfig, log=print)
     return ts.replace(learner=ts.learner.replace(actor_opt_state=upgraded))
 
 
-def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
-    """The rows of a run's metrics.csv whose `chunk` is <= chunk; a clear error for a bad file."""
+def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
+    save_policy(out, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev), name=BEST_CLEAN)
+
+
+def _repair_best_clean(out: Path, ts: TrainState, summary: dict, ev, run_meta: dict, log=print) -> None:
+    """Rewrites DIR/policy_best_clean from the restored state when the checkpoint's summary claims
+    a best clean lap driven at the checkpoint's own transitions and the file is not that policy
+    (the process stopped between the checkpoint's save and the file's)."""
+    at = summary.get("best_clean_transitions")
+    if at is None or at != int(ts.transitions) or not isinstance(ev, dict):
+        return
+    try:
+        have = checkpoint.read_metadata(out / BEST_CLEAN).get("transitions")
+    except (OSError, checkpoint.CheckpointError):
+        have = None
+    if have != at:
+        _save_best_clean(out, ts, run_meta, ev)
+        log(f"{out / BEST_CLEAN}: rewritten from the checkpoint's actor (it held the policy of "
+            f"{have!r} transitions, the checkpoint's best clean lap was driven at {at})")
+
+
+def _rows_up_to(csv_path: Path, chunk: int, log=print) -> list[dict]:
+    """The rows of a run's metrics.csv whose `chunk` is <= chunk; a clear error for a bad file, a
+    warning when chunks 1..chunk are not each there once (the run goes on: the log is not state)."""
     kept = []
     with open(csv_path, newline="") as f:
         reader = csv.DictReader(f)
@@ -377,6 +418,12 @@ def _rows_up_to(csv_path: Path, chunk: int) -> list[dict]:
                     "an integer (move the file away to resume without it)") from None
             if c <= chunk:
                 kept.append(r)
+    have = [int(r["chunk"]) for r in kept]
+    if have != list(range(1, chunk + 1)):
+        missing = sorted(set(range(1, chunk + 1)) - set(have))
+        what = (f"lacks {len(missing)} of chunks 1-{chunk} (the first: {missing[0]})" if missing
+                else f"holds chunks 1-{chunk} out of order or more than once")
+        log(f"warning: {csv_path}: {what}; kept as it is and training goes on")
     return kept
 
 
