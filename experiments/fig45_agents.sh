@@ -2,20 +2,25 @@
 # Fig. 4/5 analogue: Agent1 (2 stages), Agent2 (3 stages, c = 0.005), Agent3 (3 stages, stage 3
 # c = 0.01), each evaluated 10 times in setting A (5 cars 50 m apart) and B (200 m apart).
 # Usage: [SEED=s] [MINUTES=m] experiments/fig45_agents.sh [total_transitions] [preset]
-# Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. The sweep is longer than a session, so it
-# resumes: a run already there continues from its checkpoint (same arguments needed), a finished
-# run is neither trained nor evaluated again, a run killed before its first checkpoint starts
-# again. MINUTES=m: no training starts or goes on after m minutes of this invocation's wall time
-# (a soft limit: start-up, the chunk in flight and the evaluations of a run that finished in time
-# still complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts
-# the whole sweep afresh: the old runs/fig45* folder is moved aside (to <folder>.replaced-<time>),
-# not deleted; rerun without OVERWRITE=1 to continue the new one.
+# Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. Agent2 and Agent3 differ only in stage 3,
+# so Agent2 first trains to where stage 3 starts (2/3 of the transitions), Agent3 is forked from
+# it there (`gtsjax train --fork-from`: the bits of a run of its own, tests/test_train.py), and
+# each trains stage 3 on its own. The sweep is longer than a session, so it resumes: a run
+# already there continues from its checkpoint (same arguments needed), a finished run is neither
+# trained nor evaluated again, a run killed before its first checkpoint starts again (an Agent3
+# without a checkpoint trains from scratch if Agent2 is already past the fork point). MINUTES=m:
+# no training starts or goes on after m minutes of this invocation's wall time (a soft limit:
+# start-up, the chunk in flight and the evaluations of a run that finished in time still
+# complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts the
+# whole sweep afresh: the old runs/fig45* folder is moved aside (to <folder>.replaced-<time>), not
+# deleted; rerun without OVERWRITE=1 to continue the new one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . experiments/venv.sh .
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 [[ $N =~ ^[1-9][0-9]*$ ]] || { echo "fig45: total_transitions=$N: expected a positive integer (e.g. 1500000)" >&2; exit 2; }
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
+FORK_AT=$((2 * (N / 3)))  # where stage 3 starts (gtsjax train's agent2/agent3 split)
 AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
 # Transitions saved in a run's checkpoint (0 without one), from the file's header.
 saved() {
@@ -33,36 +38,51 @@ if [ "${OVERWRITE:-0}" = 1 ] && [ -e "$ROOT" ]; then
   aside=$ROOT.replaced-$(date +%Y%m%d-%H%M%S)
   mv "$ROOT" "$aside"; echo "fig45: OVERWRITE=1: the earlier sweep moved to $aside"
 fi
-for agent in agent1 agent2 agent3; do
-  out=$ROOT/$agent
+# train AGENT TARGET [gtsjax train options]: trains $ROOT/AGENT until its checkpoint holds at least
+# TARGET transitions (the whole run's N unless --stop-at says less); exits the script (0) when
+# MINUTES run out first.
+train() {
+  local agent=$1 target=$2; shift 2
+  local out=$ROOT/$agent mode= have=0 limit=()
   if [ -f "$out/checkpoint.safetensors" ]; then mode=--resume
-  elif [ -e "$out" ]; then mode=--overwrite  # killed before its first checkpoint: nothing to keep
-  else mode=; fi
-  have=0
+  elif [ -e "$out" ]; then mode=--overwrite; fi  # killed before its first checkpoint: nothing to keep
   if [ "$mode" = --resume ]; then have=$(saved "$out"); fi  # a bad checkpoint: one line, exit
-  if [ "$mode" != --resume ] || [ "$have" -lt "$N" ]; then
-    limit=()
-    if [ -n "$END" ]; then
-      left=$(python -c "import sys, time; print(max(0.0, (float(sys.argv[1]) - time.time()) / 60))" "$END")
-      if python -c "import sys; sys.exit(float(sys.argv[1]) > 0.5)" "$left"; then
-        echo "fig45: MINUTES spent before $agent; $AGAIN"; exit 0
-      fi
-      limit=(--minutes "$left")
+  if [ "$mode" = --resume ] && [ "$have" -ge "$target" ]; then return 0; fi
+  if [ -n "$END" ]; then
+    left=$(python -c "import sys, time; print(max(0.0, (float(sys.argv[1]) - time.time()) / 60))" "$END")
+    if python -c "import sys; sys.exit(float(sys.argv[1]) > 0.5)" "$left"; then
+      echo "fig45: MINUTES spent before $agent; $AGAIN"; exit 0
     fi
-    gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --seed "$SEED" \
-      --out "$out" --no-progress $mode ${limit[@]+"${limit[@]}"}
-    got=$(saved "$out")
-    if [ "$got" -lt "$N" ]; then
-      echo "fig45: $agent stopped at $got of $N transitions; $AGAIN"; exit 0
-    fi
+    limit=(--minutes "$left")
   fi
+  gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --seed "$SEED" \
+    --out "$out" --no-progress $mode ${limit[@]+"${limit[@]}"} "$@"
+  got=$(saved "$out")
+  if [ "$got" -lt "$target" ]; then
+    echo "fig45: $agent stopped at $got of $target transitions; $AGAIN"; exit 0
+  fi
+}
+evaluate() {
+  local agent=$1 sc f
   for sc in A B; do
     f=$ROOT/$agent.$sc.json
     # An evaluation newer than the checkpoint is of this policy: kept.
-    if [ -s "$f" ] && [ "$f" -nt "$out/checkpoint.safetensors" ]; then continue; fi
-    gtsjax eval "$out" --scenario "$sc" --runs 10 --json > "$f.part"
+    if [ -s "$f" ] && [ "$f" -nt "$ROOT/$agent/checkpoint.safetensors" ]; then continue; fi
+    gtsjax eval "$ROOT/$agent" --scenario "$sc" --runs 10 --json > "$f.part"
     mv "$f.part" "$f"  # a failed or killed eval leaves no half file under the final name
   done
-done
+}
+train agent1 "$N"
+evaluate agent1
+if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$(saved "$ROOT/agent2")" -le "$FORK_AT" ]; then
+  train agent2 "$FORK_AT" --stop-at "$FORK_AT"
+  ow=$([ -e "$ROOT/agent3" ] && echo --overwrite || true)  # a folder left without a checkpoint
+  gtsjax train --preset "$PRESET" --curriculum agent3 --total-steps "$N" --seed "$SEED" \
+    --out "$ROOT/agent3" --no-progress --fork-from "$ROOT/agent2" --stop-at "$FORK_AT" $ow
+fi
+train agent2 "$N"
+evaluate agent2
+train agent3 "$N"
+evaluate agent3
 python experiments/summarise.py fig45 "$ROOT"
 python experiments/plot_fig45.py "$ROOT" --out "$ROOT/overtaking_metrics.png"

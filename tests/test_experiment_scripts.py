@@ -182,3 +182,74 @@ def test_venv_setup_stops_on_a_failed_install_and_leaves_no_stamp(tmp_path):
     out = _source_venv(tmp_path, ".")
     assert out.returncode == 1 and "pip install of . failed" in out.stderr and out.stdout == ""
     assert not (tmp_path / ".venv" / "gtsjax-installed").exists()
+
+
+_FAKE_GTSJAX = '''#!{python}
+# Stands in for `gtsjax` in the fig45 sweep test: logs each call; `train` writes a checkpoint
+# whose header holds the transitions the real command would have reached.
+import os, sys
+from pathlib import Path
+a = sys.argv[1:]
+opt = lambda k: a[a.index(k) + 1] if k in a else None
+if a[0] == "train":
+    import numpy as np
+    from gtsjax.rl.checkpoint import read_metadata, save
+    out, fork = Path(opt("--out")), opt("--fork-from")
+    n, stop = int(opt("--total-steps")), opt("--stop-at")
+    t = read_metadata(Path(fork) / "checkpoint.safetensors")["transitions"] if fork else min(n, int(stop or n))
+    assert ("--resume" in a) == (out / "checkpoint.safetensors").exists()
+    out.mkdir(parents=True, exist_ok=True)
+    save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}}, metadata={{"transitions": t}})
+    call = f"train {{opt('--curriculum')}} {{t}}" + (f" fork {{Path(fork).name}}" if fork else "") + (" resume" if "--resume" in a else "")
+else:
+    call = f"eval {{Path(a[1]).name}} {{opt('--scenario')}}"
+    print("{{}}")
+with open(os.environ["CALLS"], "a") as f:
+    f.write(call + "\\n")
+'''
+
+
+def _fig45_sandbox(root):
+    """A copy of fig45_agents.sh whose venv.sh puts a fake `gtsjax` (and this Python) first on PATH."""
+    import shutil
+    import sys
+
+    (root / "experiments").mkdir()
+    shutil.copy(ROOT / "experiments" / "fig45_agents.sh", root / "experiments")
+    bin_dir = root / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "gtsjax").write_text(_FAKE_GTSJAX.format(python=sys.executable))
+    (bin_dir / "gtsjax").chmod(0o755)
+    (bin_dir / "python").write_text(f'#!/bin/sh\nexec "{sys.executable}" "$@"\n')  # (a symlink would lose the venv)
+    (bin_dir / "python").chmod(0o755)
+    (root / "experiments" / "venv.sh").write_text(f'export PATH="{bin_dir}:$PATH"\n')
+    for name in ("summarise.py", "plot_fig45.py"):
+        (root / "experiments" / name).write_text("import os\nopen(os.environ['CALLS'], 'a').write('summary\\n')\n")
+
+
+def _fig45(root, *args):
+    import os
+    import subprocess
+
+    calls = root / "calls"
+    calls.unlink(missing_ok=True)
+    res = subprocess.run(["bash", str(root / "experiments" / "fig45_agents.sh"), *args], cwd=root,
+                         capture_output=True, text=True, env={**os.environ, "CALLS": str(calls), "SEED": "1"})
+    assert res.returncode == 0, res.stderr
+    return calls.read_text().splitlines()
+
+
+def test_fig45_sweep_forks_agent3_from_agent2_where_stage_3_starts_and_runs_each_step_once(tmp_path):
+    _fig45_sandbox(tmp_path)
+    assert _fig45(tmp_path, "300") == [
+        "train agent1 300", "eval agent1 A", "eval agent1 B",
+        "train agent2 200",  # to the start of stage 3 (2/3 of 300)
+        "train agent3 200 fork agent2",
+        "train agent2 300 resume", "eval agent2 A", "eval agent2 B",
+        "train agent3 300 resume", "eval agent3 A", "eval agent3 B", "summary", "summary"]
+    assert _fig45(tmp_path, "300") == ["summary", "summary"]  # all done: nothing trained or evaluated again
+    # An Agent3 lost once Agent2 is past the fork point trains from scratch.
+    import shutil
+
+    shutil.rmtree(tmp_path / "runs" / "fig45_seed1" / "agent3")
+    assert _fig45(tmp_path, "300") == ["train agent3 300", "eval agent3 A", "eval agent3 B", "summary", "summary"]

@@ -183,6 +183,9 @@ def test_per_action_temperatures_train_log_and_resume(tmp_path):
     (["--minutes", "nan"], "--minutes must be a finite number > 0"),  # the limit never fired
     (["--minutes", "0"], "--minutes must be a finite number > 0"),
     (["--resume", "--overwrite"], "give one"),
+    (["--resume", "--fork-from", "elsewhere"], "give one"),
+    (["--stop-at", "0"], "--stop-at must be a finite number > 0"),
+    (["--fork-from", "no-such-run"], "no-such-run/checkpoint.safetensors: --fork-from given but there is no checkpoint"),
     (["--seed", str(2**64)], "--seed must fit a 64-bit signed integer"),
     (["--c-w", "0.01", "--curriculum", "agent3"], "sets the stage-1 weight"),
     (["--target-entropy", "-4", "--algo", "td3"], "SAC setting"),
@@ -197,12 +200,14 @@ def test_per_action_temperatures_train_log_and_resume(tmp_path):
     (["--wall-friction", "-0.1"], "--wall-friction must be a finite number >= 0"),
     (["--wall-friction", "nan"], "--wall-friction must be a finite number >= 0"),
 ])
-def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, capsys, argv, msg):
+def test_train_cli_rejects_bad_wall_weights_and_entropy_in_one_line(tmp_path, capsys, monkeypatch, argv, msg):
     from gtsjax.cli import main
 
+    monkeypatch.chdir(tmp_path)
     assert main(["train", "--preset", "smoke", "--out", str(tmp_path / "r"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and msg in err
+    assert not (tmp_path / "no-such-run").exists()  # a bad --fork-from makes no folder
 
 
 def test_a_folder_holding_a_run_is_refused_without_resume_or_overwrite_and_overwrite_starts_afresh(tmp_path):
@@ -314,6 +319,47 @@ def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_re
     meta = checkpoint.read_metadata(tmp_path / "split" / "checkpoint.safetensors")
     assert meta["summary"]["best_clean_transitions"] == TINY.chunk_steps * TINY.n_groups
     assert meta["best_clean_eval"]["best_clean_lap_s"] == 93.0
+
+
+def test_a_fork_at_the_start_of_stage_3_gives_the_bits_of_a_run_of_its_own(tmp_path):
+    # The paper's Agent2 and Agent3 differ only in stage 3: Agent3 forked from Agent2 there.
+    import csv
+
+    from gtsjax.rl.loop import train
+    from gtsjax.track import get_track
+
+    n = TINY.chunk_steps * TINY.n_groups  # transitions per chunk
+    cfg = dataclasses.replace(TINY, n_opponents=1, eval_every_chunks=0)
+    agent = lambda c3: [Stage("stage1", 2 * n, "stage1", c_w=0.005),
+                        Stage("stage2", 2 * n, "stage2", c_w=0.005, c_c=0.005, c_r=1.0),
+                        Stage("stage3", 2 * n, "stage3", c_w=c3, c_c=c3, c_r=1.0)]
+    track, kw = get_track("procedural:1"), dict(progress=False, log=lambda *a: None)
+    train(cfg, track, tmp_path / "own", stages=agent(0.01), **kw)
+    train(cfg, track, tmp_path / "a2", stages=agent(0.005), stop_at=4 * n, **kw)
+    a2 = checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")
+    assert a2["transitions"] == 4 * n and a2["stage_index"] == 1  # stopped where stage 3 starts
+    # Stages the source has run must stay as they were:
+    other = agent(0.01)
+    other[1] = dataclasses.replace(other[1], c_c=0.02)
+    with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stages 1-2 as they were "
+                                                         r"\(stage 2 c_c: saved 0.005, given 0.02\)"):
+        train(cfg, track, tmp_path / "bad", stages=other, fork_from=tmp_path / "a2", **kw)
+    said = []
+    train(cfg, track, tmp_path / "a3", stages=agent(0.01), fork_from=tmp_path / "a2", progress=False,
+          log=said.append)
+    assert any(m.startswith("forked from") for m in said)
+    own, fork = (_leaves(tmp_path / d / "checkpoint.safetensors") for d in ("own", "a3"))
+    assert own.keys() == fork.keys() and len(own) > 20
+    for k in own:
+        np.testing.assert_array_equal(own[k], fork[k], err_msg=k)
+    meta = checkpoint.read_metadata(tmp_path / "a3" / "checkpoint.safetensors")
+    assert meta["forked_from"] == {"dir": str(tmp_path / "a2"), "transitions": 4 * n}
+    rows = lambda d: [(r["chunk"], r["stage"], r["reward"]) for r in csv.DictReader(open(tmp_path / d / "metrics.csv"))]
+    assert rows("a3") == rows("own") and len(rows("a3")) == 6  # the source's rows 1-4, then its own
+    assert (tmp_path / "a3" / "tb").is_dir()
+    # The source goes on as if nothing had happened.
+    train(cfg, track, tmp_path / "a2", stages=agent(0.005), resume=True, **kw)
+    assert checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")["transitions"] == 6 * n
 
 
 def test_resume_warns_when_metrics_csv_lacks_a_chunk_the_checkpoint_counts(tmp_path):

@@ -21,6 +21,12 @@ def register(sub):
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
+    t.add_argument("--stop-at", type=int, default=None, metavar="N",
+                   help="stop (saved) after the chunk that reaches N transitions; --resume goes on")
+    t.add_argument("--fork-from", default=None, metavar="DIR",
+                   help="start this new run from DIR's checkpoint: same options, and the same stages "
+                        "up to the one DIR's run has reached (e.g. --curriculum agent3 from an agent2 "
+                        "run at 2/3 of --total-steps, where stage 3 starts)")
     t.add_argument("--curriculum", choices=["none", "agent1", "agent2", "agent3", "standard"],
                    default="none", help="paper curriculum: agent1 two stages (total-steps split 1:1), agent2/agent3 three (1:1:1), "
                         "standard one stage of the overtaking reward")
@@ -200,7 +206,7 @@ def cmd_train(args):
     from gtsjax.rl.loop import train
     from gtsjax.track import get_track
 
-    _positive(args, "total_steps", "minutes")
+    _positive(args, "total_steps", "minutes", "stop_at")
     cfg = _cfg(args)
     spec = args.track_file or args.track
     track = get_track(spec)
@@ -215,8 +221,10 @@ def cmd_train(args):
     stages = _wall_weight_stages(args, cfg) or stages
     if args.resume and args.overwrite:
         raise UserError("--resume continues the run in --out and --overwrite replaces it: give one")
+    if args.resume and args.fork_from:
+        raise UserError("--resume continues the run in --out and --fork-from starts a new one: give one")
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
-                    overwrite=args.overwrite,
+                    overwrite=args.overwrite, stop_at=args.stop_at, fork_from=args.fork_from,
                     progress=not args.no_progress,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
     print(json.dumps(summary))

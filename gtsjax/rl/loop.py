@@ -10,6 +10,10 @@ Run directory layout:
                        without wall contact so far (written when one is found; `gtsjax eval
                        DIR/policy_best_clean.safetensors` re-evaluates it)
   eval.json            the last evaluation
+
+A run can also start from another run's checkpoint (`fork_from`): the paper's Agent2 and Agent3
+share stages 1-2, so Agent3 forked from Agent2 at the start of stage 3 gives the bits a run of
+its own would have (tests/test_train.py), for a third of the training.
 """
 
 from __future__ import annotations
@@ -138,11 +142,17 @@ def _remove_stale_temporaries(out: Path, min_age_s: float = 600.0) -> None:
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
           max_chunks: int | None = None, log=print, time_limit_s: float | None = None,
-          track_spec: str | None = None, overwrite: bool = False) -> dict:
+          track_spec: str | None = None, overwrite: bool = False, stop_at: int | None = None,
+          fork_from=None) -> dict:
     """Train per `stages` (default: one racing stage of cfg.total_steps) and return a summary.
 
     `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
-    wall-clock training time. Everything is saved so that `resume=True` continues bit-exactly.
+    wall-clock training time; `stop_at` after the chunk that reaches that many transitions (no
+    chunk runs if the run is already there). Everything is saved so that `resume=True` continues
+    bit-exactly. `fork_from` (a run folder) starts this new run from that run's checkpoint: the
+    same config and track, and the same stages up to the one its last chunk ran with (later ones
+    may differ); its metrics, TensorBoard events and best clean policy up to the checkpoint are
+    copied, its clock carried on, and the fork saved at once.
     A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
     (and nothing else) once the new run is set up. One process at a time trains in a folder
@@ -151,15 +161,23 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     out = Path(out_dir)
     if resume and overwrite:
         raise ValueError("train: resume continues the run in out_dir and overwrite replaces it: give one")
-    with _run_lock(out, log) as locked:
+    if resume and fork_from is not None:
+        raise ValueError("train: resume continues the run in out_dir and fork_from starts a new one: give one")
+    src = None if fork_from is None else Path(fork_from)
+    if src is not None and src.resolve() == out.resolve():
+        raise checkpoint.CheckpointError(f"{out}: a run cannot fork from its own folder (--resume continues it)")
+    if src is not None and not (src / CKPT).is_file():  # before the lock, which would make the folder
+        raise checkpoint.CheckpointError(f"{src / CKPT}: --fork-from given but there is no checkpoint")
+    with _run_lock(out, log) as locked, \
+            (_run_lock(src, log) if src is not None else contextlib.nullcontext()):
         if locked:
             _remove_stale_temporaries(out)
         return _train(cfg, track, out, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-                      overwrite)
+                      overwrite, stop_at, src)
 
 
 def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-           overwrite) -> dict:
+           overwrite, stop_at=None, src: Path | None = None) -> dict:
     held = [f for f in (*RUN_FILES, "tb") if (out / f).exists()]
     if held and not resume and not overwrite:
         raise checkpoint.CheckpointError(
@@ -190,12 +208,20 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     best_clean_eval = None  # the evaluation that drove summary's best clean lap
     if resume and not ckpt_path.exists():
         raise checkpoint.CheckpointError(f"{ckpt_path}: --resume given but there is no checkpoint")
-    if resume:
+    forked = src is not None
+    src = src if forked else out  # the folder whose checkpoint this run continues
+    src_ckpt = src / CKPT
+    if resume or forked:
         # Options first: another config can also mean another state layout, whose leaf-shape
         # error would hide the real cause.
-        prev = checkpoint.read_metadata(ckpt_path)
+        prev = checkpoint.read_metadata(src_ckpt)
         prev = dict(prev, config=saved_config(prev.get("config")), stages=saved_stages(prev.get("stages")))
-        for field in ("config", "track_hash", "stages"):
+        if forked:
+            _check_fork_stages(src_ckpt, prev, meta["stages"])
+            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions")}
+        elif "forked_from" in prev:
+            meta["forked_from"] = prev["forked_from"]
+        for field in ("config", "track_hash") + (() if forked else ("stages",)):
             if prev.get(field) != meta[field]:
                 diff = ""
                 if field == "config" and isinstance(prev.get(field), dict):
@@ -203,41 +229,55 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 if field == "stages":
                     diff = _stages_diff(prev[field], meta[field])
                 raise checkpoint.CheckpointError(
-                    f"{ckpt_path}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
+                    f"{src_ckpt}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
-        ts = _restore(ckpt_path, template, cfg, log)
-        log(f"resumed from {ckpt_path} at {int(ts.transitions)} transitions")
+        ts = _restore(src_ckpt, template, cfg, log)
+        if forked and int(ts.transitions) != prev.get("transitions"):
+            raise checkpoint.CheckpointError(f"{src_ckpt}: its header says {prev.get('transitions')!r} "
+                                             f"transitions, its state {int(ts.transitions)}")
+        log(f"{'forked' if forked else 'resumed'} from {src_ckpt} at {int(ts.transitions)} transitions")
         for field, kind, what in (("elapsed_s", (int, float), "a number of seconds"),
                                   ("summary", dict, "an object"), ("best_clean_eval", (dict, type(None)), "an object")):
             if field in prev and (not isinstance(prev[field], kind) or isinstance(prev[field], bool)):
                 raise checkpoint.CheckpointError(
-                    f"{ckpt_path}: metadata field '{field}' is {prev[field]!r}; expected {what}")
+                    f"{src_ckpt}: metadata field '{field}' is {prev[field]!r}; expected {what}")
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))
         best_clean_eval = prev.get("best_clean_eval")
-        _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
+        if not forked:
+            _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
         # The stage whose parameters the saved chunk ran with: a checkpoint taken at the end of
         # a chunk that crossed into the next stage must still make that switch (and its
         # exploration reset) on resume, as the straight run does before its next chunk.
         applied = prev.get("stage_index", _stage_at(stages, int(ts.transitions)))  # older runs: no key
         if type(applied) is not int or not 0 <= applied < len(stages):
             raise checkpoint.CheckpointError(
-                f"{ckpt_path}: metadata field 'stage_index' is {applied!r}; expected an integer "
+                f"{src_ckpt}: metadata field 'stage_index' is {applied!r}; expected an integer "
                 f"in 0..{len(stages) - 1}")
     else:
         ts = trainer.init(jax.random.key(cfg.seed), params_for(0))
         elapsed0 = 0.0
-    csv_path = out / "metrics.csv"
-    new_csv = not csv_path.exists() or not resume
+    csv_path, src_csv = out / "metrics.csv", src / "metrics.csv"
     # Read (and check) the old rows before anything in the folder changes.
-    kept = None if new_csv else _rows_up_to(csv_path, int(ts.chunk), log)
+    kept = _rows_up_to(src_csv, int(ts.chunk), log) if (resume or forked) and src_csv.exists() else None
+    new_csv = kept is None
     if overwrite:
         # Only now, with the new run set up: a failure before this point leaves the old run whole.
         for f in RUN_FILES:
             (out / f).unlink(missing_ok=True)
         shutil.rmtree(out / "tb", ignore_errors=True)
+    if forked:
+        # The source's history up to the checkpoint: its TensorBoard events (the writer below
+        # purges what came after) and the best clean policy its summary claims, if any.
+        if (src / "tb").is_dir():
+            shutil.copytree(src / "tb", out / "tb")
+        best = summary.get("best_clean_transitions")
+        if best is not None and (src / BEST_CLEAN).exists():
+            if checkpoint.read_metadata(src / BEST_CLEAN).get("transitions") == best:
+                shutil.copyfile(src / BEST_CLEAN, out / BEST_CLEAN)
+        _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
     from tensorboardX import SummaryWriter
@@ -246,7 +286,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     # chunks run again), as metrics.csv does above.
     # The suffix: tensorboardX names event files by the second they were opened (and truncates a
     # file of that name), so a resume started within the same second would erase the last one's.
-    tb = SummaryWriter(str(out / "tb"), purge_step=int(ts.transitions) + 1 if resume else None,
+    tb = SummaryWriter(str(out / "tb"), purge_step=int(ts.transitions) + 1 if resume or forked else None,
                        filename_suffix=f".{time.time_ns()}")
     fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
               "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss", "alpha_steer",
@@ -268,7 +308,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     policy_apply = make_policy_apply(cfg.algo, cfg.learner_config().action_scale)
     per_chunk = cfg.chunk_steps * cfg.n_groups
     n_chunks_total = math.ceil(total / per_chunk)
-    stage_i = applied if resume else 0
+    stage_i = applied if resume or forked else 0
     params = params_for(stage_i)
     last_eval = {}
     elapsed = elapsed0
@@ -277,8 +317,12 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                      deadline=None if time_limit_s is None else t_start + time_limit_s)
     chunks_run = 0
     saved_elapsed = elapsed
+    if forked:  # a complete run in its own folder before any chunk runs (and if none does)
+        _save(out, ts, dict(meta, summary=summary, stage_index=stage_i, best_clean_eval=best_clean_eval),
+              saved_elapsed)
+    reached = lambda: stop_at is not None and int(ts.transitions) >= stop_at
     try:
-        while int(ts.transitions) < total:
+        while int(ts.transitions) < total and not reached():
             i = _stage_at(stages, int(ts.transitions))
             if i != stage_i:
                 # Curriculum switch: traced params only (no recompile); keep the buffer,
@@ -333,7 +377,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             save_every = max(1, cfg.eval_every_chunks or 4)
             done = int(ts.transitions) >= total
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
-                time_limit_s is not None and elapsed - elapsed0 >= time_limit_s)
+                time_limit_s is not None and elapsed - elapsed0 >= time_limit_s) or reached()
             if done or stop or evaluated or int(ts.chunk) % save_every == 0:
                 # On disk before the checkpoint that counts these rows (a power loss then cannot
                 # leave the checkpoint ahead of the log).
@@ -380,6 +424,20 @@ def _restore(ckpt_path: Path, template: TrainState, cfg: TrainConfig, log=print)
                                          f"converted ({e})") from None
     log(f"{ckpt_path}: actor optimiser saved as one Adam group; converted to the two-group layout")
     return ts.replace(learner=ts.learner.replace(actor_opt_state=upgraded))
+
+
+def _check_fork_stages(src_ckpt: Path, prev: dict, given: list) -> None:
+    """A fork may change only stages its source has not run: every stage up to the one the
+    source's last chunk ran with (`stage_index`) must be the same in both."""
+    saved, i = prev.get("stages"), prev.get("stage_index")
+    if not (isinstance(saved, list) and type(i) is int and 0 <= i < len(saved)):
+        raise checkpoint.CheckpointError(f"{src_ckpt}: its metadata names no stage list and stage "
+                                         f"index to fork from (stage_index {i!r})")
+    if len(given) <= i or saved[:i + 1] != given[:i + 1]:
+        diff = _stages_diff(saved[:i + 1], given[:i + 1])
+        raise checkpoint.CheckpointError(
+            f"{src_ckpt}: its run reached stage {i + 1} ({saved[i].get('name')}); a fork must keep "
+            f"stages 1-{i + 1} as they were{diff}")
 
 
 def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
