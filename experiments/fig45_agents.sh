@@ -8,7 +8,8 @@
 # each trains stage 3 on its own. The sweep is longer than a session, so it resumes: a run
 # already there continues from its checkpoint (same arguments needed), a finished run is neither
 # trained nor evaluated again, a run killed before its first checkpoint starts again (an Agent3
-# without a checkpoint trains from scratch if Agent2 is already past the fork point). MINUTES=m:
+# without a checkpoint is forked while Agent2's checkpoint is still of stage 2, and trains from
+# scratch once Agent2 has run stage 3). MINUTES=m:
 # no training starts or goes on after m minutes of this invocation's wall time (a soft limit:
 # start-up, the chunk in flight and the evaluations of a run that finished in time still
 # complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts the
@@ -22,12 +23,13 @@ N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
 FORK_AT=$((2 * (N / 3)))  # where stage 3 starts (gtsjax train's agent2/agent3 split)
 AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
-# Transitions saved in a run's checkpoint (0 without one), from the file's header.
+# saved DIR [FIELD]: the transitions (or another integer FIELD, e.g. stage_index: the stage its
+# last chunk ran with, from 0) saved in a run's checkpoint, 0 without one, from the file's header.
 saved() {
   python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import CheckpointError, read_metadata
-p = Path(sys.argv[1]) / 'checkpoint.safetensors'
-try: print(int(read_metadata(p).get('transitions', 0)) if p.exists() else 0)
-except (CheckpointError, TypeError, ValueError) as e: sys.exit(f'fig45: {p}: cannot read its transitions ({e})')" "$1"
+p, k = Path(sys.argv[1]) / 'checkpoint.safetensors', sys.argv[2]
+try: print(int(read_metadata(p).get(k, 0)) if p.exists() else 0)
+except (CheckpointError, TypeError, ValueError) as e: sys.exit(f'fig45: {p}: cannot read its {k} ({e})')" "$1" "${2:-transitions}"
 }
 END=
 if [ -n "${MINUTES:-}" ]; then
@@ -74,7 +76,8 @@ evaluate() {
 }
 train agent1 "$N"
 evaluate agent1
-if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$(saved "$ROOT/agent2")" -le "$FORK_AT" ]; then
+# Agent2's stage 3 is its third stage (index 2): not run yet, Agent3 can be forked.
+if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$(saved "$ROOT/agent2" stage_index)" -le 1 ]; then
   train agent2 "$FORK_AT" --stop-at "$FORK_AT"
   ow=$([ -e "$ROOT/agent3" ] && echo --overwrite || true)  # a folder left without a checkpoint
   gtsjax train --preset "$PRESET" --curriculum agent3 --total-steps "$N" --seed "$SEED" \

@@ -51,7 +51,7 @@ def atomic_path(path, *, durable: bool = False):
                 os.close(dfd)
 
 
-def write_text(path, text: str) -> None:
-    """Write `text` (UTF-8) to `path` atomically."""
-    with atomic_path(path) as tmp:
+def write_text(path, text: str, *, durable: bool = False) -> None:
+    """Write `text` (UTF-8) to `path` atomically (`durable`: as `atomic_path`'s)."""
+    with atomic_path(path, durable=durable) as tmp:
         Path(tmp).write_text(text, encoding="utf-8")

@@ -186,7 +186,8 @@ def test_venv_setup_stops_on_a_failed_install_and_leaves_no_stamp(tmp_path):
 
 _FAKE_GTSJAX = '''#!{python}
 # Stands in for `gtsjax` in the fig45 sweep test: logs each call; `train` writes a checkpoint
-# whose header holds the transitions the real command would have reached.
+# whose header holds the transitions and stage index the real command would have reached, in
+# chunks of 30 transitions (so a stop is not on a stage boundary); FAIL_FORK=1 fails a fork.
 import os, sys
 from pathlib import Path
 a = sys.argv[1:]
@@ -196,10 +197,14 @@ if a[0] == "train":
     from gtsjax.rl.checkpoint import read_metadata, save
     out, fork = Path(opt("--out")), opt("--fork-from")
     n, stop = int(opt("--total-steps")), opt("--stop-at")
-    t = read_metadata(Path(fork) / "checkpoint.safetensors")["transitions"] if fork else min(n, int(stop or n))
+    if fork and os.environ.get("FAIL_FORK"):
+        sys.exit("fork failed")
+    t = read_metadata(Path(fork) / "checkpoint.safetensors")["transitions"] if fork else min(n, -(-int(stop or n) // 30) * 30)
+    ends = [n // 2, n] if opt("--curriculum") == "agent1" else [n // 3, 2 * (n // 3), n]
+    stage = sum((t - 30) >= e for e in ends)  # the stage of the chunk that ended at t
     assert ("--resume" in a) == (out / "checkpoint.safetensors").exists()
     out.mkdir(parents=True, exist_ok=True)
-    save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}}, metadata={{"transitions": t}})
+    save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}}, metadata={{"transitions": t, "stage_index": stage}})
     call = f"train {{opt('--curriculum')}} {{t}}" + (f" fork {{Path(fork).name}}" if fork else "") + (" resume" if "--resume" in a else "")
 else:
     call = f"eval {{Path(a[1]).name}} {{opt('--scenario')}}"
@@ -227,24 +232,26 @@ def _fig45_sandbox(root):
         (root / "experiments" / name).write_text("import os\nopen(os.environ['CALLS'], 'a').write('summary\\n')\n")
 
 
-def _fig45(root, *args):
+def _fig45(root, *args, rc=0, **env):
     import os
     import subprocess
 
     calls = root / "calls"
     calls.unlink(missing_ok=True)
     res = subprocess.run(["bash", str(root / "experiments" / "fig45_agents.sh"), *args], cwd=root,
-                         capture_output=True, text=True, env={**os.environ, "CALLS": str(calls), "SEED": "1"})
-    assert res.returncode == 0, res.stderr
+                         capture_output=True, text=True,
+                         env={**os.environ, "CALLS": str(calls), "SEED": "1", **env})
+    assert res.returncode == rc, res.stderr
     return calls.read_text().splitlines()
 
 
 def test_fig45_sweep_forks_agent3_from_agent2_where_stage_3_starts_and_runs_each_step_once(tmp_path):
     _fig45_sandbox(tmp_path)
-    assert _fig45(tmp_path, "300") == [
+    assert _fig45(tmp_path, "300", rc=1, FAIL_FORK="1") == [
         "train agent1 300", "eval agent1 A", "eval agent1 B",
-        "train agent2 200",  # to the start of stage 3 (2/3 of 300)
-        "train agent3 200 fork agent2",
+        "train agent2 210"]  # to the chunk that reaches stage 3's start (2/3 of 300), still stage 2
+    assert _fig45(tmp_path, "300") == [
+        "train agent3 210 fork agent2",  # a failed fork is tried again: Agent2 has not run stage 3
         "train agent2 300 resume", "eval agent2 A", "eval agent2 B",
         "train agent3 300 resume", "eval agent3 A", "eval agent3 B", "summary", "summary"]
     assert _fig45(tmp_path, "300") == ["summary", "summary"]  # all done: nothing trained or evaluated again

@@ -344,10 +344,28 @@ def test_a_fork_at_the_start_of_stage_3_gives_the_bits_of_a_run_of_its_own(tmp_p
     with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stages 1-2 as they were "
                                                          r"\(stage 2 c_c: saved 0.005, given 0.02\)"):
         train(cfg, track, tmp_path / "bad", stages=other, fork_from=tmp_path / "a2", **kw)
-    said = []
-    train(cfg, track, tmp_path / "a3", stages=agent(0.01), fork_from=tmp_path / "a2", progress=False,
-          log=said.append)
-    assert any(m.startswith("forked from") for m in said)
+    with pytest.raises(checkpoint.CheckpointError, match=r"different config \(total_steps: saved 320, given 640\)"):
+        train(dataclasses.replace(cfg, total_steps=640), track, tmp_path / "bad", stages=agent(0.01),
+              fork_from=tmp_path / "a2", **kw)  # the options first, as on resume
+    import fcntl
+
+    from gtsjax.rl.loop import LOCK_FILE
+
+    said, src_locked = [], []
+
+    def log(m):  # is the source's lock held when the fork says so, and once stage 3 starts?
+        said.append(m)
+        with open(tmp_path / "a2" / LOCK_FILE, "a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                src_locked.append(False)
+                fcntl.flock(f, fcntl.LOCK_UN)
+            except BlockingIOError:
+                src_locked.append(True)
+
+    train(cfg, track, tmp_path / "a3", stages=agent(0.01), fork_from=tmp_path / "a2", progress=False, log=log)
+    assert said[0].startswith("forked from") and said[1].startswith("curriculum: stage stage3")
+    assert src_locked[:2] == [True, False]  # held while it is read, free once the fork is saved
     own, fork = (_leaves(tmp_path / d / "checkpoint.safetensors") for d in ("own", "a3"))
     assert own.keys() == fork.keys() and len(own) > 20
     for k in own:

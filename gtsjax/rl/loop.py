@@ -168,16 +168,17 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         raise checkpoint.CheckpointError(f"{out}: a run cannot fork from its own folder (--resume continues it)")
     if src is not None and not (src / CKPT).is_file():  # before the lock, which would make the folder
         raise checkpoint.CheckpointError(f"{src / CKPT}: --fork-from given but there is no checkpoint")
-    with _run_lock(out, log) as locked, \
-            (_run_lock(src, log) if src is not None else contextlib.nullcontext()):
+    with _run_lock(out, log) as locked, contextlib.ExitStack() as src_lock:
+        if src is not None:  # held until the fork is saved, then released for src's own training
+            src_lock.enter_context(_run_lock(src, log))
         if locked:
             _remove_stale_temporaries(out)
         return _train(cfg, track, out, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-                      overwrite, stop_at, src)
+                      overwrite, stop_at, src, src_lock.close)
 
 
 def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-           overwrite, stop_at=None, src: Path | None = None) -> dict:
+           overwrite, stop_at=None, src: Path | None = None, release_src=lambda: None) -> dict:
     held = [f for f in (*RUN_FILES, "tb") if (out / f).exists()]
     if held and not resume and not overwrite:
         raise checkpoint.CheckpointError(
@@ -216,11 +217,6 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         # error would hide the real cause.
         prev = checkpoint.read_metadata(src_ckpt)
         prev = dict(prev, config=saved_config(prev.get("config")), stages=saved_stages(prev.get("stages")))
-        if forked:
-            _check_fork_stages(src_ckpt, prev, meta["stages"])
-            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions")}
-        elif "forked_from" in prev:
-            meta["forked_from"] = prev["forked_from"]
         for field in ("config", "track_hash") + (() if forked else ("stages",)):
             if prev.get(field) != meta[field]:
                 diff = ""
@@ -231,6 +227,11 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 raise checkpoint.CheckpointError(
                     f"{src_ckpt}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
+        if forked:
+            _check_fork_stages(src_ckpt, prev, meta["stages"])
+            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions")}
+        elif "forked_from" in prev:
+            meta["forked_from"] = prev["forked_from"]
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
         ts = _restore(src_ckpt, template, cfg, log)
@@ -274,9 +275,11 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         if (src / "tb").is_dir():
             shutil.copytree(src / "tb", out / "tb")
         best = summary.get("best_clean_transitions")
-        if best is not None and (src / BEST_CLEAN).exists():
-            if checkpoint.read_metadata(src / BEST_CLEAN).get("transitions") == best:
+        try:
+            if best is not None and checkpoint.read_metadata(src / BEST_CLEAN).get("transitions") == best:
                 shutil.copyfile(src / BEST_CLEAN, out / BEST_CLEAN)
+        except checkpoint.CheckpointError as e:  # missing or unreadable: the fork goes on without it
+            log(f"warning: {src / BEST_CLEAN} not copied ({e})")
         _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
@@ -299,7 +302,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         w = csv.DictWriter(buf, fieldnames=fields)
         w.writeheader()
         w.writerows({k: r.get(k) for k in fields} for r in kept)
-        atomic.write_text(csv_path, buf.getvalue())
+        atomic.write_text(csv_path, buf.getvalue(), durable=True)  # on disk before the next checkpoint
     csv_f = open(csv_path, "w" if new_csv else "a", newline="")
     writer = csv.DictWriter(csv_f, fieldnames=fields)
     if new_csv:
@@ -320,6 +323,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     if forked:  # a complete run in its own folder before any chunk runs (and if none does)
         _save(out, ts, dict(meta, summary=summary, stage_index=stage_i, best_clean_eval=best_clean_eval),
               saved_elapsed)
+        release_src()
     reached = lambda: stop_at is not None and int(ts.transitions) >= stop_at
     try:
         while int(ts.transitions) < total and not reached():
