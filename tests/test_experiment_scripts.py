@@ -260,3 +260,17 @@ def test_fig45_sweep_forks_agent3_from_agent2_where_stage_3_starts_and_runs_each
 
     shutil.rmtree(tmp_path / "runs" / "fig45_seed1" / "agent3")
     assert _fig45(tmp_path, "300") == ["train agent3 300", "eval agent3 A", "eval agent3 B", "summary", "summary"]
+
+
+def test_fig45_summary_of_several_seeds_pools_their_runs(tmp_path, capsys):
+    from gtsjax.evaluation import overtaking_summary
+
+    for seed, runs in (("fig45", [_run(100.0, 5000.0, 0.5, 2.0), _run(None, None, 1.0, 4.0, overtaken=4)]),
+                       ("fig45_seed1", [_run(120.0, 6000.0, 0.1, 1.0), _run(140.0, 7000.0, 0.3, 3.0)])):
+        (tmp_path / seed).mkdir()
+        (tmp_path / seed / "agent3.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+    _load("summarise").fig45(tmp_path / "fig45", tmp_path / "fig45_seed1")
+    rows = capsys.readouterr().out.splitlines()[2:]
+    assert rows == ["| fig45: agent3 | A | 1/2 | 100.0 | 5000.0 | 0.75 | 3.0 |",
+                    "| fig45_seed1: agent3 | A | 2/2 | 130.0 | 6500.0 | 0.2 | 2.0 |",
+                    "| 2 sweeps pooled: agent3 | A | 3/4 | 120.0 | 6000.0 | 0.4 | 2.5 |"]
