@@ -2,14 +2,16 @@
 # Fig. 4/5 analogue: Agent1 (2 stages), Agent2 (3 stages, c = 0.005), Agent3 (3 stages, stage 3
 # c = 0.01), each evaluated 10 times in setting A (5 cars 50 m apart) and B (200 m apart).
 # Usage: [SEED=s] [MINUTES=m] experiments/fig45_agents.sh [total_transitions] [preset]
-# Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. Agent2 and Agent3 differ only in stage 3,
-# so Agent2 first trains to where stage 3 starts (2/3 of the transitions), Agent3 is forked from
-# it there (`gtsjax train --fork-from`: the bits of a run of its own, tests/test_train.py), and
-# each trains stage 3 on its own. The sweep is longer than a session, so it resumes: a run
-# already there continues from its checkpoint (same arguments needed), a finished run is neither
-# trained nor evaluated again, a run killed before its first checkpoint starts again (an Agent3
-# without a checkpoint is forked while Agent2's checkpoint is still of stage 2, and trains from
-# scratch once Agent2 has run stage 3). MINUTES=m:
+# Runs go to runs/fig45 (seed 0) or runs/fig45_seed<s>. The agents share their first stages
+# (`gtsjax train --fork-from`: a fork has the bits of a run of its own, tests/test_train.py):
+# Agent1 trains to 1/3 of the transitions, where Agent2's stage 1 ends (Agent1's goes on to 1/2),
+# and Agent2 is forked from it there; Agent2 trains to 2/3, where stage 3 starts, and Agent3 is
+# forked from it there; each then trains the rest on its own (5 of the 9 thirds in all). The
+# sweep is longer than a session, so it resumes: a run already there continues from its
+# checkpoint (same arguments needed), a finished run is neither trained nor evaluated again, a
+# run killed before its first checkpoint starts again (a fork missing from its folder is made
+# while its source's last chunk is one the fork would have run, else the run trains from
+# scratch). MINUTES=m:
 # no training starts or goes on after m minutes of this invocation's wall time (a soft limit:
 # start-up, the chunk in flight and the evaluations of a run that finished in time still
 # complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts the
@@ -21,7 +23,7 @@ cd "$(dirname "$0")/.."
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 [[ $N =~ ^[1-9][0-9]*$ ]] || { echo "fig45: total_transitions=$N: expected a positive integer (e.g. 1500000)" >&2; exit 2; }
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
-FORK_AT=$((2 * (N / 3)))  # where stage 3 starts (gtsjax train's agent2/agent3 split)
+AT2=$((N / 3)); FORK_AT=$((2 * (N / 3)))  # where Agent2's stages 2 and 3 start (gtsjax train's split)
 AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
 # saved DIR [FIELD]: the transitions (or another integer FIELD, e.g. stage_index: the stage its
 # last chunk ran with, from 0) saved in a run's checkpoint, 0 without one, from the file's header.
@@ -30,6 +32,19 @@ saved() {
 p, k = Path(sys.argv[1]) / 'checkpoint.safetensors', sys.argv[2]
 try: print(int(read_metadata(p).get(k, 0)) if p.exists() else 0)
 except (CheckpointError, TypeError, ValueError) as e: sys.exit(f'fig45: {p}: cannot read its {k} ({e})')" "$1" "${2:-transitions}"
+}
+# The first transition of the last chunk in a run's checkpoint (-1 without one).
+last_chunk() {
+  python -c "import sys; from pathlib import Path; from gtsjax.rl.checkpoint import CheckpointError, read_metadata
+p = Path(sys.argv[1]) / 'checkpoint.safetensors'
+try: m = read_metadata(p) if p.exists() else None; c = m and m['config']; print(-1 if m is None else m['transitions'] - c['chunk_steps'] * c['n_sims'] * c['n_egos'])
+except (CheckpointError, KeyError, TypeError, ValueError) as e: sys.exit(f'fig45: {p}: cannot read its transitions and chunk size ({e})')" "$1"
+}
+# fork AGENT SOURCE AT: makes $ROOT/AGENT a fork of $ROOT/SOURCE's checkpoint (trains nothing).
+fork() {
+  local ow=; [ -e "$ROOT/$1" ] && ow=--overwrite  # a folder left without a checkpoint
+  gtsjax train --preset "$PRESET" --curriculum "$1" --total-steps "$N" --seed "$SEED" \
+    --out "$ROOT/$1" --no-progress --fork-from "$ROOT/$2" --stop-at "$3" $ow
 }
 END=
 if [ -n "${MINUTES:-}" ]; then
@@ -74,14 +89,17 @@ evaluate() {
     mv "$f.part" "$f"  # a failed or killed eval leaves no half file under the final name
   done
 }
+# Agent1's last chunk began within Agent2's stage 1: Agent2 can be forked.
+if [ ! -f "$ROOT/agent2/checkpoint.safetensors" ] && [ "$(last_chunk "$ROOT/agent1")" -lt "$AT2" ]; then
+  train agent1 "$AT2" --stop-at "$AT2"
+  fork agent2 agent1 "$AT2"
+fi
 train agent1 "$N"
 evaluate agent1
 # Agent2's stage 3 is its third stage (index 2): not run yet, Agent3 can be forked.
 if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$(saved "$ROOT/agent2" stage_index)" -le 1 ]; then
   train agent2 "$FORK_AT" --stop-at "$FORK_AT"
-  ow=$([ -e "$ROOT/agent3" ] && echo --overwrite || true)  # a folder left without a checkpoint
-  gtsjax train --preset "$PRESET" --curriculum agent3 --total-steps "$N" --seed "$SEED" \
-    --out "$ROOT/agent3" --no-progress --fork-from "$ROOT/agent2" --stop-at "$FORK_AT" $ow
+  fork agent3 agent2 "$FORK_AT"
 fi
 train agent2 "$N"
 evaluate agent2

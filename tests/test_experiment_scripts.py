@@ -187,7 +187,7 @@ def test_venv_setup_stops_on_a_failed_install_and_leaves_no_stamp(tmp_path):
 _FAKE_GTSJAX = '''#!{python}
 # Stands in for `gtsjax` in the fig45 sweep test: logs each call; `train` writes a checkpoint
 # whose header holds the transitions and stage index the real command would have reached, in
-# chunks of 30 transitions (so a stop is not on a stage boundary); FAIL_FORK=1 fails a fork.
+# chunks of 30 transitions (so a stop is not on a stage boundary); FAIL_FORK=agentK fails K's fork.
 import os, sys
 from pathlib import Path
 a = sys.argv[1:]
@@ -197,14 +197,15 @@ if a[0] == "train":
     from gtsjax.rl.checkpoint import read_metadata, save
     out, fork = Path(opt("--out")), opt("--fork-from")
     n, stop = int(opt("--total-steps")), opt("--stop-at")
-    if fork and os.environ.get("FAIL_FORK"):
+    if fork and os.environ.get("FAIL_FORK") == opt("--curriculum"):
         sys.exit("fork failed")
     t = read_metadata(Path(fork) / "checkpoint.safetensors")["transitions"] if fork else min(n, -(-int(stop or n) // 30) * 30)
     ends = [n // 2, n] if opt("--curriculum") == "agent1" else [n // 3, 2 * (n // 3), n]
     stage = sum((t - 30) >= e for e in ends)  # the stage of the chunk that ended at t
     assert ("--resume" in a) == (out / "checkpoint.safetensors").exists()
     out.mkdir(parents=True, exist_ok=True)
-    save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}}, metadata={{"transitions": t, "stage_index": stage}})
+    save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}},
+         metadata={{"transitions": t, "stage_index": stage, "config": {{"chunk_steps": 30, "n_sims": 1, "n_egos": 1}}}})
     call = f"train {{opt('--curriculum')}} {{t}}" + (f" fork {{Path(fork).name}}" if fork else "") + (" resume" if "--resume" in a else "")
 else:
     call = f"eval {{Path(a[1]).name}} {{opt('--scenario')}}"
@@ -245,17 +246,20 @@ def _fig45(root, *args, rc=0, **env):
     return calls.read_text().splitlines()
 
 
-def test_fig45_sweep_forks_agent3_from_agent2_where_stage_3_starts_and_runs_each_step_once(tmp_path):
+def test_fig45_sweep_forks_agent2_from_agent1_and_agent3_from_agent2_and_runs_each_step_once(tmp_path):
     _fig45_sandbox(tmp_path)
-    assert _fig45(tmp_path, "300", rc=1, FAIL_FORK="1") == [
-        "train agent1 300", "eval agent1 A", "eval agent1 B",
-        "train agent2 210"]  # to the chunk that reaches stage 3's start (2/3 of 300), still stage 2
+    # N = 300: Agent2's stages 2 and 3 begin at 100 and 200; the stand-in's chunks are 30 long.
+    assert _fig45(tmp_path, "300", rc=1, FAIL_FORK="agent2") == ["train agent1 120"]
+    assert _fig45(tmp_path, "300", rc=1, FAIL_FORK="agent3") == [
+        "train agent2 120 fork agent1",  # a failed fork is made again: Agent1's last chunk began at 90
+        "train agent1 300 resume", "eval agent1 A", "eval agent1 B",
+        "train agent2 210 resume"]  # to the chunk that reaches 200, still of stage 2
     assert _fig45(tmp_path, "300") == [
-        "train agent3 210 fork agent2",  # a failed fork is tried again: Agent2 has not run stage 3
+        "train agent3 210 fork agent2",
         "train agent2 300 resume", "eval agent2 A", "eval agent2 B",
         "train agent3 300 resume", "eval agent3 A", "eval agent3 B", "summary", "summary"]
     assert _fig45(tmp_path, "300") == ["summary", "summary"]  # all done: nothing trained or evaluated again
-    # An Agent3 lost once Agent2 is past the fork point trains from scratch.
+    # A run lost once its source is past the fork point trains from scratch.
     import shutil
 
     shutil.rmtree(tmp_path / "runs" / "fig45_seed1" / "agent3")

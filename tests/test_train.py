@@ -321,8 +321,9 @@ def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_re
     assert meta["best_clean_eval"]["best_clean_lap_s"] == 93.0
 
 
-def test_a_fork_at_the_start_of_stage_3_gives_the_bits_of_a_run_of_its_own(tmp_path):
-    # The paper's Agent2 and Agent3 differ only in stage 3: Agent3 forked from Agent2 there.
+def test_agent3_forked_from_agent2_forked_from_agent1_gives_the_bits_of_a_run_of_its_own(tmp_path):
+    # The paper's Agent2 and Agent3 differ only in stage 3, and Agent2 shares its (shorter) stage 1
+    # with Agent1: Agent2 forked from Agent1 within stage 1, Agent3 from Agent2 at stage 3.
     import csv
 
     from gtsjax.rl.loop import train
@@ -333,16 +334,19 @@ def test_a_fork_at_the_start_of_stage_3_gives_the_bits_of_a_run_of_its_own(tmp_p
     agent = lambda c3: [Stage("stage1", 2 * n, "stage1", c_w=0.005),
                         Stage("stage2", 2 * n, "stage2", c_w=0.005, c_c=0.005, c_r=1.0),
                         Stage("stage3", 2 * n, "stage3", c_w=c3, c_c=c3, c_r=1.0)]
+    agent1 = [Stage("stage1", 3 * n, "stage1", c_w=0.005),
+              Stage("stage2", 3 * n, "stage2", c_w=0.005, c_c=0.005, c_r=1.0)]
     track, kw = get_track("procedural:1"), dict(progress=False, log=lambda *a: None)
     train(cfg, track, tmp_path / "own", stages=agent(0.01), **kw)
-    train(cfg, track, tmp_path / "a2", stages=agent(0.005), stop_at=4 * n, **kw)
+    train(cfg, track, tmp_path / "a1", stages=agent1, stop_at=2 * n, **kw)
+    train(cfg, track, tmp_path / "a2", stages=agent(0.005), fork_from=tmp_path / "a1", stop_at=4 * n, **kw)
     a2 = checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")
     assert a2["transitions"] == 4 * n and a2["stage_index"] == 1  # stopped where stage 3 starts
     # Stages the source has run must stay as they were:
     other = agent(0.01)
     other[1] = dataclasses.replace(other[1], c_c=0.02)
-    with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stages 1-2 as they were "
-                                                         r"\(stage 2 c_c: saved 0.005, given 0.02\)"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stage 1 as it was and stage 2 "
+                                                         r"but for its length \(stage 2 c_c: saved 0.005, given 0.02\)"):
         train(cfg, track, tmp_path / "bad", stages=other, fork_from=tmp_path / "a2", **kw)
     with pytest.raises(checkpoint.CheckpointError, match=r"different config \(total_steps: saved 320, given 640\)"):
         train(dataclasses.replace(cfg, total_steps=640), track, tmp_path / "bad", stages=agent(0.01),
@@ -378,6 +382,15 @@ def test_a_fork_at_the_start_of_stage_3_gives_the_bits_of_a_run_of_its_own(tmp_p
     # The source goes on as if nothing had happened.
     train(cfg, track, tmp_path / "a2", stages=agent(0.005), resume=True, **kw)
     assert checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")["transitions"] == 6 * n
+    # Agent1 one chunk further has run a chunk (from 2n) that Agent2's stage 1 does not hold.
+    train(cfg, track, tmp_path / "a1", stages=agent1, resume=True, max_chunks=1, **kw)
+    with pytest.raises(checkpoint.CheckpointError, match=r"its last chunk began at transition 160, in "
+                                                         r"stage 1, which the fork's stages end at 160"):
+        train(cfg, track, tmp_path / "bad", stages=agent(0.005), fork_from=tmp_path / "a1", **kw)
+    with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stage 1 but for its length "
+                                                         r"\(stage 1 c_w: saved 0.005, given 0.01\)"):
+        train(cfg, track, tmp_path / "bad", stages=[dataclasses.replace(agent1[0], c_w=0.01), agent1[1]],
+              fork_from=tmp_path / "a1", **kw)
 
 
 def test_resume_warns_when_metrics_csv_lacks_a_chunk_the_checkpoint_counts(tmp_path):

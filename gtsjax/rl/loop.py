@@ -228,7 +228,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                     f"{src_ckpt}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
         if forked:
-            _check_fork_stages(src_ckpt, prev, meta["stages"])
+            _check_fork_stages(src_ckpt, prev, meta["stages"], cfg.chunk_steps * cfg.n_groups)
             meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions")}
         elif "forked_from" in prev:
             meta["forked_from"] = prev["forked_from"]
@@ -430,18 +430,31 @@ def _restore(ckpt_path: Path, template: TrainState, cfg: TrainConfig, log=print)
     return ts.replace(learner=ts.learner.replace(actor_opt_state=upgraded))
 
 
-def _check_fork_stages(src_ckpt: Path, prev: dict, given: list) -> None:
-    """A fork may change only stages its source has not run: every stage up to the one the
-    source's last chunk ran with (`stage_index`) must be the same in both."""
-    saved, i = prev.get("stages"), prev.get("stage_index")
-    if not (isinstance(saved, list) and type(i) is int and 0 <= i < len(saved)):
-        raise checkpoint.CheckpointError(f"{src_ckpt}: its metadata names no stage list and stage "
-                                         f"index to fork from (stage_index {i!r})")
-    if len(given) <= i or saved[:i + 1] != given[:i + 1]:
-        diff = _stages_diff(saved[:i + 1], given[:i + 1])
+def _check_fork_stages(src_ckpt: Path, prev: dict, given: list, per_chunk: int) -> None:
+    """A fork must be able to have run every chunk its source ran: the stages before the one the
+    source's last chunk ran with (`stage_index`) the same, that one the same but perhaps of
+    another length, still long enough in `given` to hold the start of that last chunk. Later
+    stages may differ. (The paper's Agent2 can fork from Agent1 within their common stage 1,
+    Agent3 from Agent2 within their common stages 1-2.)"""
+    saved, i, t = prev.get("stages"), prev.get("stage_index"), prev.get("transitions")
+    if not (isinstance(saved, list) and type(i) is int and 0 <= i < len(saved) and type(t) is int
+            and all(isinstance(st, dict) for st in saved)):
+        raise checkpoint.CheckpointError(f"{src_ckpt}: its metadata names no stage list, stage index "
+                                         f"and transitions to fork from (stage_index {i!r})")
+    but_length = lambda st: {k: v for k, v in st.items() if k != "transitions"}
+    start = sum(st.get("transitions", 0) for st in saved[:i])  # where stage i begins in both lists
+    if len(given) <= i or saved[:i] != given[:i] or but_length(saved[i]) != but_length(given[i]):
+        cut = lambda sts: [*sts[:i], but_length(sts[i])] if len(sts) > i else sts
+        diff = _stages_diff(cut(saved), cut(given))
         raise checkpoint.CheckpointError(
             f"{src_ckpt}: its run reached stage {i + 1} ({saved[i].get('name')}); a fork must keep "
-            f"stages 1-{i + 1} as they were{diff}")
+            + ("" if i == 0 else "stage 1 as it was and " if i == 1 else f"stages 1-{i} as they were and ")
+            + f"stage {i + 1} but for its length{diff}")
+    if t - per_chunk >= start + given[i]["transitions"]:
+        raise checkpoint.CheckpointError(
+            f"{src_ckpt}: its last chunk began at transition {t - per_chunk}, in stage {i + 1}, which "
+            f"the fork's stages end at {start + given[i]['transitions']}: fork from an earlier "
+            "checkpoint (--stop-at)")
 
 
 def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
