@@ -6,7 +6,7 @@
 # (`gtsjax train --fork-from`: a fork has the bits of a run of its own, tests/test_train.py):
 # Agent1 trains to 1/3 of the transitions, where Agent2's stage 1 ends (Agent1's goes on to 1/2),
 # and Agent2 is forked from it there; Agent2 trains to 2/3, where stage 3 starts, and Agent3 is
-# forked from it there; each then trains the rest on its own (5 of the 9 thirds in all). The
+# forked from it there; each then trains the rest on its own (6 of the 9 thirds in all). The
 # sweep is longer than a session, so it resumes: a run already there continues from its
 # checkpoint (same arguments needed), a finished run is neither trained nor evaluated again, a
 # run killed before its first checkpoint starts again (a fork missing from its folder is made
@@ -89,15 +89,18 @@ evaluate() {
     mv "$f.part" "$f"  # a failed or killed eval leaves no half file under the final name
   done
 }
-# Agent1's last chunk began within Agent2's stage 1: Agent2 can be forked.
-if [ ! -f "$ROOT/agent2/checkpoint.safetensors" ] && [ "$(last_chunk "$ROOT/agent1")" -lt "$AT2" ]; then
+# Agent1's last chunk began within Agent2's stage 1: Agent2 can be forked. (The helpers run
+# outside the `if`, whose test would swallow their failure.)
+lc1=$(last_chunk "$ROOT/agent1")
+if [ ! -f "$ROOT/agent2/checkpoint.safetensors" ] && [ "$lc1" -lt "$AT2" ]; then
   train agent1 "$AT2" --stop-at "$AT2"
   fork agent2 agent1 "$AT2"
 fi
 train agent1 "$N"
 evaluate agent1
 # Agent2's stage 3 is its third stage (index 2): not run yet, Agent3 can be forked.
-if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$(saved "$ROOT/agent2" stage_index)" -le 1 ]; then
+si2=$(saved "$ROOT/agent2" stage_index)
+if [ ! -f "$ROOT/agent3/checkpoint.safetensors" ] && [ "$si2" -le 1 ]; then
   train agent2 "$FORK_AT" --stop-at "$FORK_AT"
   fork agent3 agent2 "$FORK_AT"
 fi

@@ -384,8 +384,8 @@ def test_agent3_forked_from_agent2_forked_from_agent1_gives_the_bits_of_a_run_of
     assert checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")["transitions"] == 6 * n
     # Agent1 one chunk further has run a chunk (from 2n) that Agent2's stage 1 does not hold.
     train(cfg, track, tmp_path / "a1", stages=agent1, resume=True, max_chunks=1, **kw)
-    with pytest.raises(checkpoint.CheckpointError, match=r"its last chunk began at transition 160, in "
-                                                         r"stage 1, which the fork's stages end at 160"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"its last chunk began at transition 160, at or "
+                                                         r"after the end of the fork's stage 1 \(160\)"):
         train(cfg, track, tmp_path / "bad", stages=agent(0.005), fork_from=tmp_path / "a1", **kw)
     with pytest.raises(checkpoint.CheckpointError, match=r"a fork must keep stage 1 but for its length "
                                                          r"\(stage 1 c_w: saved 0.005, given 0.01\)"):

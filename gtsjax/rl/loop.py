@@ -11,9 +11,10 @@ Run directory layout:
                        DIR/policy_best_clean.safetensors` re-evaluates it)
   eval.json            the last evaluation
 
-A run can also start from another run's checkpoint (`fork_from`): the paper's Agent2 and Agent3
-share stages 1-2, so Agent3 forked from Agent2 at the start of stage 3 gives the bits a run of
-its own would have (tests/test_train.py), for a third of the training.
+A run can also start from another run's checkpoint (`fork_from`) when its own stages would have
+run every chunk that run ran (`_check_fork_stages`): Agent2 forked from Agent1 within their
+common stage 1, and Agent3 from Agent2 at the start of stage 3, give the bits of runs of their
+own (tests/test_train.py) for 6/9 of the training.
 """
 
 from __future__ import annotations
@@ -150,9 +151,10 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     wall-clock training time; `stop_at` after the chunk that reaches that many transitions (no
     chunk runs if the run is already there). Everything is saved so that `resume=True` continues
     bit-exactly. `fork_from` (a run folder) starts this new run from that run's checkpoint: the
-    same config and track, and the same stages up to the one its last chunk ran with (later ones
-    may differ); its metrics, TensorBoard events and best clean policy up to the checkpoint are
-    copied, its clock carried on, and the fork saved at once.
+    same config and track, the same stages before the one its last chunk ran with, that one
+    perhaps of another length that still holds that chunk (later ones may differ); its metrics,
+    TensorBoard events and best clean policy up to the checkpoint are copied, its clock carried
+    on, and the fork saved at once.
     A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
     (and nothing else) once the new run is set up. One process at a time trains in a folder
@@ -452,9 +454,14 @@ def _check_fork_stages(src_ckpt: Path, prev: dict, given: list, per_chunk: int) 
             + f"stage {i + 1} but for its length{diff}")
     if t - per_chunk >= start + given[i]["transitions"]:
         raise checkpoint.CheckpointError(
-            f"{src_ckpt}: its last chunk began at transition {t - per_chunk}, in stage {i + 1}, which "
-            f"the fork's stages end at {start + given[i]['transitions']}: fork from an earlier "
+            f"{src_ckpt}: its last chunk began at transition {t - per_chunk}, at or after the end of "
+            f"the fork's stage {i + 1} ({start + given[i]['transitions']}): fork from an earlier "
             "checkpoint (--stop-at)")
+    if t - per_chunk < start:  # a stage index that does not fit the transitions (a run resumed
+        # from a checkpoint older than the stage index, whose switch may have come late)
+        raise checkpoint.CheckpointError(
+            f"{src_ckpt}: its last chunk began at transition {t - per_chunk}, before its stage "
+            f"{i + 1} ({saved[i].get('name')}) begins at {start}: not a checkpoint to fork from")
 
 
 def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
