@@ -212,9 +212,10 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     if resume and not ckpt_path.exists():
         raise checkpoint.CheckpointError(f"{ckpt_path}: --resume given but there is no checkpoint")
     forked = src is not None
+    continuing = resume or forked  # from a checkpoint: this run's (resume) or another's (fork)
     src = src if forked else out  # the folder whose checkpoint this run continues
     src_ckpt = src / CKPT
-    if resume or forked:
+    if continuing:
         # Options first: another config can also mean another state layout, whose leaf-shape
         # error would hide the real cause.
         prev = checkpoint.read_metadata(src_ckpt)
@@ -249,8 +250,6 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         elapsed0 = float(prev.get("elapsed_s", 0.0))
         summary.update(prev.get("summary", {}))
         best_clean_eval = prev.get("best_clean_eval")
-        if not forked:
-            _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
         # The stage whose parameters the saved chunk ran with: a checkpoint taken at the end of
         # a chunk that crossed into the next stage must still make that switch (and its
         # exploration reset) on resume, as the straight run does before its next chunk.
@@ -264,7 +263,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         elapsed0 = 0.0
     csv_path, src_csv = out / "metrics.csv", src / "metrics.csv"
     # Read (and check) the old rows before anything in the folder changes.
-    kept = _rows_up_to(src_csv, int(ts.chunk), log) if (resume or forked) and src_csv.exists() else None
+    kept = _rows_up_to(src_csv, int(ts.chunk), log) if continuing and src_csv.exists() else None
     new_csv = kept is None
     if overwrite:
         # Only now, with the new run set up: a failure before this point leaves the old run whole.
@@ -282,6 +281,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 shutil.copyfile(src / BEST_CLEAN, out / BEST_CLEAN)
         except checkpoint.CheckpointError as e:  # missing or unreadable: the fork goes on without it
             log(f"warning: {src / BEST_CLEAN} not copied ({e})")
+    if continuing:
         _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
@@ -291,7 +291,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     # chunks run again), as metrics.csv does above.
     # The suffix: tensorboardX names event files by the second they were opened (and truncates a
     # file of that name), so a resume started within the same second would erase the last one's.
-    tb = SummaryWriter(str(out / "tb"), purge_step=int(ts.transitions) + 1 if resume or forked else None,
+    tb = SummaryWriter(str(out / "tb"), purge_step=int(ts.transitions) + 1 if continuing else None,
                        filename_suffix=f".{time.time_ns()}")
     fields = ["chunk", "stage", "transitions", "elapsed_s", "env_steps_per_s", "updates_per_s",
               "reward", "speed_kmh", "wall_frac", "laps", "best_lap_s", "critic_loss", "alpha_steer",
@@ -313,7 +313,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     policy_apply = make_policy_apply(cfg.algo, cfg.learner_config().action_scale)
     per_chunk = cfg.chunk_steps * cfg.n_groups
     n_chunks_total = math.ceil(total / per_chunk)
-    stage_i = applied if resume or forked else 0
+    stage_i = applied if continuing else 0
     params = params_for(stage_i)
     last_eval = {}
     elapsed = elapsed0
@@ -339,7 +339,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
             t0 = time.perf_counter()
             upd0 = int(ts.learner.step)
-            new_best = evaluated = False
+            new_best = False
             ts, m = trainer.run_chunk(ts, params)
             m = {k: float(v) for k, v in m.items()}
             m["skipped_updates"] = int(ts.learner.n_skipped_updates)
@@ -353,7 +353,6 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
                 last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2,
                                        vehicle=cfg.vehicle(), substeps=cfg.substeps)
-                evaluated = True
                 row["eval_lap_s"] = last_eval["lap_time_s"]
                 row["eval_wall_s"] = last_eval["best_lap_wall_contact_s"]
                 row["eval_clean_lap_s"] = last_eval["best_clean_lap_s"]
@@ -380,11 +379,11 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 if isinstance(v, (int, float)) and v is not None and np.isfinite(v):
                     tb.add_scalar(k, v, int(ts.transitions))
             prog.update(row)
-            save_every = max(1, cfg.eval_every_chunks or 4)
+            save_every = max(1, cfg.eval_every_chunks or 4)  # every evaluated chunk saves (new_best below)
             done = int(ts.transitions) >= total
             stop = (max_chunks is not None and chunks_run >= max_chunks) or (
                 time_limit_s is not None and elapsed - elapsed0 >= time_limit_s) or reached()
-            if done or stop or evaluated or int(ts.chunk) % save_every == 0:
+            if done or stop or int(ts.chunk) % save_every == 0:
                 # On disk before the checkpoint that counts these rows (a power loss then cannot
                 # leave the checkpoint ahead of the log).
                 os.fsync(csv_f.fileno())
