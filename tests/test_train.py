@@ -375,7 +375,8 @@ def test_agent3_forked_from_agent2_forked_from_agent1_gives_the_bits_of_a_run_of
     for k in own:
         np.testing.assert_array_equal(own[k], fork[k], err_msg=k)
     meta = checkpoint.read_metadata(tmp_path / "a3" / "checkpoint.safetensors")
-    assert meta["forked_from"] == {"dir": str(tmp_path / "a2"), "transitions": 4 * n}
+    assert meta["forked_from"] == {"dir": str(tmp_path / "a2"), "transitions": 4 * n,
+                                   "forked_from": {"dir": str(tmp_path / "a1"), "transitions": 2 * n}}
     rows = lambda d: [(r["chunk"], r["stage"], r["reward"]) for r in csv.DictReader(open(tmp_path / d / "metrics.csv"))]
     assert rows("a3") == rows("own") and len(rows("a3")) == 6  # the source's rows 1-4, then its own
     assert (tmp_path / "a3" / "tb").is_dir()

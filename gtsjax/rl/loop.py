@@ -232,7 +232,9 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                     "--out directory or the same options")
         if forked:
             _check_fork_stages(src_ckpt, prev, meta["stages"], cfg.chunk_steps * cfg.n_groups)
-            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions")}
+            # Nested, so a fork of a fork names its whole lineage (Agent3 -> Agent2 -> Agent1).
+            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions"),
+                                   **({"forked_from": prev["forked_from"]} if "forked_from" in prev else {})}
         elif "forked_from" in prev:
             meta["forked_from"] = prev["forked_from"]
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
