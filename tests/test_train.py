@@ -382,7 +382,9 @@ def test_agent3_forked_from_agent2_forked_from_agent1_gives_the_bits_of_a_run_of
     assert (tmp_path / "a3" / "tb").is_dir()
     # The source goes on as if nothing had happened.
     train(cfg, track, tmp_path / "a2", stages=agent(0.005), resume=True, **kw)
-    assert checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")["transitions"] == 6 * n
+    a2 = checkpoint.read_metadata(tmp_path / "a2" / "checkpoint.safetensors")
+    assert a2["transitions"] == 6 * n
+    assert a2["forked_from"] == {"dir": str(tmp_path / "a1"), "transitions": 2 * n}  # a resume keeps it
     # Agent1 one chunk further has run a chunk (from 2n) that Agent2's stage 1 does not hold.
     train(cfg, track, tmp_path / "a1", stages=agent1, resume=True, max_chunks=1, **kw)
     with pytest.raises(checkpoint.CheckpointError, match=r"its last chunk began at transition 160, at or "
