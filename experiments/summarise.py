@@ -1,4 +1,5 @@
-"""Tables from experiment outputs: `summarise.py table2 DIR` or `summarise.py fig45 DIR [DIR ...]`."""
+"""Tables from experiment outputs: `summarise.py table2 DIR` or `summarise.py fig45 DIR [DIR ...]`
+(one DIR per seed; with several, also the pooled medians and the agents' paired differences)."""
 
 import json
 import sys
@@ -25,23 +26,79 @@ def _fig45_row(agent, s, where=""):
             f"{r('median_travel_distance_m', 1)} | {r('median_car_contact_s', 2)} | {r('median_wall_contact_s', 2)} |")
 
 
+_METRICS = (("travel time (s)", "travel_time_s"), ("car contact (s)", "car_contact_s"),
+            ("wall contact (s)", "wall_contact_s"))
+
+
+def _median(runs, key):
+    """The fig45 median of one metric: travel time over the runs that passed all five (None if
+    none did), contact times over all runs (as `gtsjax.evaluation.overtaking_summary`)."""
+    import numpy as np
+
+    v = [r[key] for r in runs if r[key] is not None]
+    return float(np.median(v)) if v else None
+
+
+def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = 2000, seed: int = 0):
+    """Agent `a` minus agent `b` in one setting and metric, over sweeps (seeds) that ran both.
+
+    by_seed: {(agent, setting): [runs of seed 0, runs of seed 1, ...]} (lists aligned by seed).
+    Returns (per-seed differences of medians, the difference of the pooled medians, its 95 %
+    interval from a two-level bootstrap: seeds drawn with replacement, then each drawn seed's runs
+    of each agent; resamples where either agent has no value are dropped, None if all are)."""
+    import numpy as np
+
+    ra, rb = by_seed[(a, sc)], by_seed[(b, sc)]
+    diff = lambda x, y: None if x is None or y is None else x - y
+    per_seed = [diff(_median(x, key), _median(y, key)) for x, y in zip(ra, rb)]
+    pooled = diff(_median(sum(ra, []), key), _median(sum(rb, []), key))
+    rng, draws = np.random.default_rng(seed), []
+    for _ in range(resamples):
+        seeds = rng.integers(0, len(ra), len(ra))
+        pick = lambda runs: [runs[i] for i in rng.integers(0, len(runs), len(runs))]
+        d = diff(_median(sum((pick(ra[i]) for i in seeds), []), key),
+                 _median(sum((pick(rb[i]) for i in seeds), []), key))
+        if d is not None:
+            draws.append(d)
+    ci = tuple(float(q) for q in np.percentile(draws, [2.5, 97.5])) if draws else None
+    return per_seed, pooled, ci
+
+
 def fig45(*roots: Path):
     """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
-    with several folders also the medians over all their runs pooled (10 per seed)."""
+    with several folders also the medians over all their runs pooled (10 per seed) and, for each
+    agent against the one before it, the differences of those medians per seed and pooled, with
+    a 95 % interval over seeds and runs (`paired_differences`)."""
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
-    pooled = {}
+    pooled, by_seed = {}, {}
     for root in roots:
         for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
             d = json.loads(f.read_text())
             agent = f.name.rsplit(".", 2)[0]  # agent names may hold dots
             print(_fig45_row(agent, d["summary"], f"{root.name}: " if len(roots) > 1 else ""))
             pooled.setdefault((agent, d["summary"]["scenario"]), []).extend(d["runs"])
+            by_seed.setdefault((agent, d["summary"]["scenario"]), {})[root] = d["runs"]
     if len(roots) > 1:
         from gtsjax.evaluation import overtaking_summary
 
         for (agent, sc), runs in sorted(pooled.items()):
             print(_fig45_row(agent, overtaking_summary(runs, sc), f"{len(roots)} sweeps pooled: "))
+        fmt, lines = (lambda x: "n/a" if x is None else f"{x:+.2f}"), []
+        agents = sorted({a for a, _ in by_seed})
+        for b, a in zip(agents, agents[1:]):
+            for sc in ("A", "B"):
+                both = [r for r in roots if r in by_seed.get((a, sc), {}) and r in by_seed.get((b, sc), {})]
+                if len(both) < 2:
+                    continue
+                aligned = {(x, sc): [by_seed[(x, sc)][r] for r in both] for x in (a, b)}
+                for name, key in _METRICS:
+                    per, pool, ci = paired_differences(aligned, a, b, sc, key)
+                    interval = "" if ci is None else f" [{ci[0]:+.2f}, {ci[1]:+.2f}]"
+                    lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))} | {fmt(pool)}{interval} |")
+        if lines:
+            print("\n| difference | setting | metric | per sweep | pooled [95 % interval] |\n|---|---|---|---|---|")
+            print("\n".join(lines))
 
 
 if __name__ == "__main__":

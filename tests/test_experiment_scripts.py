@@ -278,3 +278,34 @@ def test_fig45_summary_of_several_seeds_pools_their_runs(tmp_path, capsys):
     assert rows == ["| fig45: agent3 | A | 1/2 | 100.0 | 5000.0 | 0.75 | 3.0 |",
                     "| fig45_seed1: agent3 | A | 2/2 | 130.0 | 6500.0 | 0.2 | 2.0 |",
                     "| 2 sweeps pooled: agent3 | A | 3/4 | 120.0 | 6000.0 | 0.4 | 2.5 |"]
+
+
+def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
+    diffs = _load("summarise").paired_differences
+    same = lambda v, n=5: [_run(None, None, 0.0, v) for _ in range(n)]
+    # Agent2 1 s more wall contact than Agent1 in both seeds: every resample differs by exactly 1.
+    by_seed = {("agent1", "A"): [same(2.0), same(1.0)], ("agent2", "A"): [same(3.0), same(2.0)]}
+    assert diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s") == ([1.0, 1.0], 1.0, (1.0, 1.0))
+    # +1 in one seed, -1 in the other: the pooled medians agree, the interval spans both seeds.
+    by_seed[("agent2", "A")] = [same(3.0), same(0.0)]
+    per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s")
+    assert per == [1.0, -1.0] and ci == (-1.0, 1.0) and -1.0 <= pooled <= 1.0
+    # No finished run for one agent: no travel-time difference, not a crash.
+    assert diffs(by_seed, "agent2", "agent1", "A", "travel_time_s") == ([None, None], None, None)
+
+
+def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
+    from gtsjax.evaluation import overtaking_summary
+
+    for seed, shift in (("s0", 0.0), ("s1", 10.0)):
+        for agent, extra in (("agent1", 0.0), ("agent2", 5.0)):
+            runs = [_run(100.0 + shift + extra, 5000.0, 0.5, 2.0 + extra / 10) for _ in range(3)]
+            (tmp_path / seed).mkdir(exist_ok=True)
+            (tmp_path / seed / f"{agent}.A.json").write_text(
+                json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+    _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1")
+    out = capsys.readouterr().out.splitlines()
+    rows = out[out.index("| difference | setting | metric | per sweep | pooled [95 % interval] |") + 2:]
+    assert rows == ["| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 | +5.00 [+5.00, +5.00] |",
+                    "| agent2 - agent1 | A | car contact (s) | +0.00, +0.00 | +0.00 [+0.00, +0.00] |",
+                    "| agent2 - agent1 | A | wall contact (s) | +0.50, +0.50 | +0.50 [+0.50, +0.50] |"]
