@@ -2,6 +2,7 @@
 (one DIR per seed; with several, also the pooled medians and the agents' paired differences)."""
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -49,6 +50,7 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     import numpy as np
 
     ra, rb = by_seed[(a, sc)], by_seed[(b, sc)]
+    assert len(ra) == len(rb), f"{a} and {b} in {sc}: {len(ra)} and {len(rb)} sweeps (expected them aligned)"
     diff = lambda x, y: None if x is None or y is None else x - y
     per_seed = [diff(_median(x, key), _median(y, key)) for x, y in zip(ra, rb)]
     pooled = diff(_median(sum(ra, []), key), _median(sum(rb, []), key))
@@ -85,17 +87,20 @@ def fig45(*roots: Path):
         for (agent, sc), runs in sorted(pooled.items()):
             print(_fig45_row(agent, overtaking_summary(runs, sc), f"{len(roots)} sweeps pooled: "))
         fmt, lines = (lambda x: "n/a" if x is None else f"{x:+.2f}"), []
-        agents = sorted({a for a, _ in by_seed})
+        # agent2 before agent10
+        agents = sorted({a for a, _ in by_seed}, key=lambda a: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", a)])
         for b, a in zip(agents, agents[1:]):
             for sc in ("A", "B"):
                 both = [r for r in roots if r in by_seed.get((a, sc), {}) and r in by_seed.get((b, sc), {})]
                 if len(both) < 2:
                     continue
                 aligned = {(x, sc): [by_seed[(x, sc)][r] for r in both] for x in (a, b)}
+                # a sweep that lacks either agent is left out of the pair: say which remain
+                over = "" if len(both) == len(roots) else " (" + ", ".join(r.name for r in both) + ")"
                 for name, key in _METRICS:
                     per, pool, ci = paired_differences(aligned, a, b, sc, key)
                     interval = "" if ci is None else f" [{ci[0]:+.2f}, {ci[1]:+.2f}]"
-                    lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))} | {fmt(pool)}{interval} |")
+                    lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} |")
         if lines:
             print("\n| difference | setting | metric | per sweep | pooled [95 % interval] |\n|---|---|---|---|---|")
             print("\n".join(lines))

@@ -289,7 +289,12 @@ def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
     # +1 in one seed, -1 in the other: the pooled medians agree, the interval spans both seeds.
     by_seed[("agent2", "A")] = [same(3.0), same(0.0)]
     per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s")
-    assert per == [1.0, -1.0] and ci == (-1.0, 1.0) and -1.0 <= pooled <= 1.0
+    assert per == [1.0, -1.0] and ci == (-1.0, 1.0) and pooled == 0.0
+    # Runs that vary within a seed: each agent's runs are drawn on their own, so the interval widens.
+    spread = lambda lo: [_run(None, None, 0.0, lo + i) for i in range(5)]
+    by_seed = {("agent1", "A"): [spread(1.0), spread(1.0)], ("agent2", "A"): [spread(2.0), spread(2.0)]}
+    per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s")
+    assert per == [1.0, 1.0] and pooled == 1.0 and ci[0] < 0.0 and ci[1] > 2.0
     # No finished run for one agent: no travel-time difference, not a crash.
     assert diffs(by_seed, "agent2", "agent1", "A", "travel_time_s") == ([None, None], None, None)
 
@@ -309,3 +314,9 @@ def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before
     assert rows == ["| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 | +5.00 [+5.00, +5.00] |",
                     "| agent2 - agent1 | A | car contact (s) | +0.00, +0.00 | +0.00 [+0.00, +0.00] |",
                     "| agent2 - agent1 | A | wall contact (s) | +0.50, +0.50 | +0.50 [+0.50, +0.50] |"]
+    # A third sweep without agent2 is left out of the pair, and the rows say which sweeps remain.
+    (tmp_path / "s2").mkdir()
+    (tmp_path / "s2" / "agent1.A.json").write_text((tmp_path / "s0" / "agent1.A.json").read_text())
+    _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", tmp_path / "s2")
+    out = capsys.readouterr().out.splitlines()
+    assert "| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 (s0, s1) | +5.00 [+5.00, +5.00] |" in out
