@@ -32,12 +32,11 @@ _METRICS = (("travel time (s)", "travel_time_s"), ("car contact (s)", "car_conta
 
 
 def _median(runs, key):
-    """The fig45 median of one metric: travel time over the runs that passed all five (None if
-    none did), contact times over all runs (as `gtsjax.evaluation.overtaking_summary`)."""
-    import numpy as np
+    """The fig45 median of one metric, as the tables give it (`overtaking_summary`: travel time
+    over the runs that passed all five, None if none did; contact times over all runs)."""
+    from gtsjax.evaluation import overtaking_summary
 
-    v = [r[key] for r in runs if r[key] is not None]
-    return float(np.median(v)) if v else None
+    return overtaking_summary(runs, "")[f"median_{key}"]
 
 
 def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = 2000, seed: int = 0):
@@ -55,9 +54,9 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     per_seed = [diff(_median(x, key), _median(y, key)) for x, y in zip(ra, rb)]
     pooled = diff(_median(sum(ra, []), key), _median(sum(rb, []), key))
     rng, draws = np.random.default_rng(seed), []
+    pick = lambda runs: [runs[i] for i in rng.integers(0, len(runs), len(runs))]
     for _ in range(resamples):
         seeds = rng.integers(0, len(ra), len(ra))
-        pick = lambda runs: [runs[i] for i in rng.integers(0, len(runs), len(runs))]
         d = diff(_median(sum((pick(ra[i]) for i in seeds), []), key),
                  _median(sum((pick(rb[i]) for i in seeds), []), key))
         if d is not None:
@@ -73,19 +72,18 @@ def fig45(*roots: Path):
     a 95 % interval over seeds and runs (`paired_differences`)."""
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
-    pooled, by_seed = {}, {}
+    by_seed = {}  # (agent, setting) -> {sweep folder: runs}
     for root in roots:
         for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
             d = json.loads(f.read_text())
             agent = f.name.rsplit(".", 2)[0]  # agent names may hold dots
             print(_fig45_row(agent, d["summary"], f"{root.name}: " if len(roots) > 1 else ""))
-            pooled.setdefault((agent, d["summary"]["scenario"]), []).extend(d["runs"])
             by_seed.setdefault((agent, d["summary"]["scenario"]), {})[root] = d["runs"]
     if len(roots) > 1:
         from gtsjax.evaluation import overtaking_summary
 
-        for (agent, sc), runs in sorted(pooled.items()):
-            print(_fig45_row(agent, overtaking_summary(runs, sc), f"{len(roots)} sweeps pooled: "))
+        for (agent, sc), runs in sorted(by_seed.items()):
+            print(_fig45_row(agent, overtaking_summary(sum(runs.values(), []), sc), f"{len(roots)} sweeps pooled: "))
         fmt, lines = (lambda x: "n/a" if x is None else f"{x:+.2f}"), []
         # agent2 before agent10
         agents = sorted({a for a, _ in by_seed}, key=lambda a: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", a)])

@@ -230,13 +230,12 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 raise checkpoint.CheckpointError(
                     f"{src_ckpt}: saved with a different {field.replace('_', ' ')}{diff}; use a new "
                     "--out directory or the same options")
+        lineage = {"forked_from": prev["forked_from"]} if "forked_from" in prev else {}
         if forked:
             _check_fork_stages(src_ckpt, prev, meta["stages"], cfg.chunk_steps * cfg.n_groups)
             # Nested, so a fork of a fork names its whole lineage (Agent3 -> Agent2 -> Agent1).
-            meta["forked_from"] = {"dir": str(src), "transitions": prev.get("transitions"),
-                                   **({"forked_from": prev["forked_from"]} if "forked_from" in prev else {})}
-        elif "forked_from" in prev:
-            meta["forked_from"] = prev["forked_from"]
+            lineage = {"forked_from": {"dir": str(src), "transitions": prev.get("transitions"), **lineage}}
+        meta.update(lineage)  # a resume keeps its own
         template = jax.eval_shape(lambda: trainer.init(jax.random.key(cfg.seed), params_for(0)))
         template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
         ts = _restore(src_ckpt, template, cfg, log)
