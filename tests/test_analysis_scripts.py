@@ -92,3 +92,23 @@ def test_the_scripts_trace_a_saved_policy_with_the_car_and_substeps_it_was_train
     assert s.shape == hit.shape == (20, 2) and track.name.startswith("procedural")
     assert len(seen) == 2 and all(abs(float(vp.wall_friction) - 0.6) < 1e-6 for vp in seen)
     assert [e.substeps for e in envs] == [4, 4]  # and the physics substeps it was trained with
+
+
+def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_different_program_is_not():
+    # Session 24's `program_differs` hashed the raw text, whose source locations name the call
+    # site: every variant "differed", even the default compiled again.
+    import jax
+    import jax.numpy as jnp
+
+    spec = importlib.util.spec_from_file_location(
+        "sac_options_256", Path(__file__).resolve().parents[1] / "benchmarks" / "experiments" / "sac_options_256.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    x = jnp.ones((8,))
+    a = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
+    b = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
+    c = jax.jit(lambda v: jnp.cos(v) * 2.0).lower(x).compile().as_text()
+    assert a != b  # the raw texts name different source lines
+    assert mod.program_text(a) == mod.program_text(b)
+    assert mod.program_text(a) != mod.program_text(c)
+    assert "metadata=" not in mod.program_text(a) and "sine" in mod.program_text(a)

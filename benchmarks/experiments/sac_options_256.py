@@ -1,5 +1,5 @@
 """XLA CPU compile options for our float32 SAC update at batch 256, each for our program alone
-(docs/benchmarks.md, session 24).
+(docs/benchmarks.md, sessions 24 and 25).
 
     MUJOCO_GL=disable python benchmarks/experiments/sac_options_256.py [B] [VARIANT ...]
 
@@ -7,8 +7,11 @@ Prints one JSON object: for each variant [updates/s, ratio to brax's default, ra
 default] (one update per jitted call, the state donated, alternating windows:
 `gtsjax.bench.interleaved_rates`), the options it set, the three losses of one update from the
 same state and key (an option that changed the arithmetic would show there), and whether the
-compiled program's text differs from our default's (`program_differs`: an option that changes
-only how kernels run, such as Eigen's threading, can leave it the same). An option this jax's
+compiled program's HLO, source locations left out (`program_text`), differs from our default's
+(`program_differs`: an option that changes only how kernels run, such as Eigen's threading, or
+only the machine code XLA's LLVM backend emits for them, such as `ftz` or fast min/max, leaves it
+the same; before session 25 the source locations were hashed too, so every variant "differed").
+`default_again` (no option) is the run's noise floor. An option this jax's
 XLA does not accept is listed under `rejected` with XLA's message, not timed. Options are passed
 as `jax.jit(compiler_options=)`, so brax's update keeps the defaults.
 """
@@ -16,6 +19,7 @@ as `jax.jit(compiler_options=)`, so brax's update keeps the defaults.
 import contextlib
 import hashlib
 import json
+import re
 import sys
 
 import jax
@@ -26,6 +30,7 @@ from gtsjax.rl import bench, sac
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import sac_codegen_256 as cg  # noqa: E402  (its `ours` builds the update with compile options)
 
+_YNN = "LIBRARY_FUSION_TYPE_"
 VARIANTS = {
     "ynn_off": {"xla_cpu_experimental_ynn_fusion_type": ""},
     "eigen_one_thread": {"xla_cpu_multi_thread_eigen": False},
@@ -39,17 +44,41 @@ VARIANTS = {
     "thunk_runtime_off": {"xla_cpu_use_thunk_runtime": False},
     "custom_matmul_tiling": {"xla_cpu_enable_custom_matmul_tiling": True},
     "experimental_deallocation": {"xla_cpu_enable_experimental_deallocation": True},
+    # Session 25: YNNPACK's fusion types named by their enum (a bare "dot" is rejected), ...
+    "ynn_dot": {"xla_cpu_experimental_ynn_fusion_type": f"{_YNN}DOT"},
+    "ynn_individual_dot": {"xla_cpu_experimental_ynn_fusion_type": f"{_YNN}INDIVIDUAL_DOT"},
+    "ynn_dot_eltwise": {"xla_cpu_experimental_ynn_fusion_type": f"{_YNN}DOT,{_YNN}ELTWISE"},
+    "ynn_dot_eltwise_reduce": {"xla_cpu_experimental_ynn_fusion_type": f"{_YNN}DOT,{_YNN}ELTWISE,{_YNN}REDUCE"},
+    # ... the loop fusions left whole (XLA splits each over the two threads), and options not tried before.
+    "no_task_partitions": {"xla_disable_hlo_passes": "cpu-parallel-task-assigner"},
+    # Max without NaN propagation, and subnormals flushed to zero: equal on finite normal values only.
+    "fast_min_max": {"xla_cpu_enable_fast_min_max": True},
+    "ftz": {"xla_cpu_ftz": True},
+    "opt_preset_3": {"xla_cpu_opt_preset": 3},
+    "tiling_propagation": {"xla_cpu_experimental_enable_tiling_propagation": True},
+    "region_analysis_off": {"xla_cpu_copy_insertion_use_region_analysis": False},
+    # No option: our default compiled again and timed as a variant, the run's noise floor.
+    "default_again": {},
 }
 SECONDS, REPEATS = 2.0, 7
 
 
+def program_text(text: str) -> str:
+    """A compiled module's text without its source locations: the file-location and stack-frame
+    tables and each instruction's `metadata={...}`, which name the Python call site (two compiles of
+    the same program from different lines differ only there)."""
+    lines = text.splitlines()
+    start = next((i for i, line in enumerate(lines) if re.match(r"(ENTRY )?%", line)), len(lines))
+    return "\n".join(re.sub(r", metadata=\{[^}]*\}", "", line) for line in lines[start:])
+
+
 def _program_hash(opts):
-    """sha256 of our update's compiled program text under `opts`."""
+    """sha256 of our update's compiled program text under `opts` (`program_text`)."""
     cfg = sac.SACConfig(batch_size=cg.B)
     batch = bench._random_batch(jax.random.key(1), cg.B)
     state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
     lowered = jax.jit(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[0]).lower(jax.random.key(2), state)
-    return hashlib.sha256(lowered.compile(compiler_options=opts).as_text().encode()).hexdigest()
+    return hashlib.sha256(program_text(lowered.compile(compiler_options=opts).as_text()).encode()).hexdigest()
 
 
 def main():
