@@ -1,5 +1,5 @@
 """Where the two cores' time goes in the float32 SAC update at batch 256, ours against brax's, and
-three rewrites of ours measured against it (docs/benchmarks.md, session 25).
+two rewrites of ours (three variants) measured against it (docs/benchmarks.md, session 25).
 
     MUJOCO_GL=disable python benchmarks/experiments/sac_cpu_budget_256.py [B]
 
@@ -23,7 +23,8 @@ Prints one JSON object:
                         form Eigen runs fast: ~20 us against ~120 us per head in a profile), not
                         the x^T g that XLA emits;
   losses: the three losses of one update from the same state and key for each variant (equal to
-      ours up to float rounding: each is the same update).
+      ours up to float rounding: each is the same update; alpha_loss is 0 at the initial state, so
+      the critic and actor losses are the check).
 """
 
 import contextlib
@@ -128,6 +129,8 @@ def budget(steps: dict) -> dict:
 
 
 def main():
+    if len(sys.argv) > 2:
+        raise SystemExit(f"sac_cpu_budget_256.py: expected at most one argument (the batch), got {sys.argv[1:]}")
     if len(sys.argv) > 1:
         if not sys.argv[1].isdigit() or int(sys.argv[1]) < 2 or int(sys.argv[1]) % 2:
             raise SystemExit(f"sac_cpu_budget_256.py: batch {sys.argv[1]!r}: expected an even integer >= 2")

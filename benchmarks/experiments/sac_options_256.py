@@ -73,7 +73,8 @@ def program_text(text: str) -> str:
 
 
 def _program_hash(opts):
-    """sha256 of our update's compiled program text under `opts` (`program_text`)."""
+    """sha256 of our update's compiled program text under `opts` (`program_text`), for the update
+    without donation (the timed one donates the state): the same for every variant compared."""
     cfg = sac.SACConfig(batch_size=cg.B)
     batch = bench._random_batch(jax.random.key(1), cg.B)
     state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
