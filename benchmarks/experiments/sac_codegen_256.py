@@ -83,7 +83,8 @@ def patched(fns):
 
 
 def ours(patch=None, opts=None):
-    """(step, carry), traced and compiled now (under `patch`)."""
+    """((step, carry), losses), traced and compiled now (under `patch`, a {name: function} of
+    `gtsjax.rl.networks`); `step.compiled` is the timed program (for its text)."""
     cfg = sac.SACConfig(batch_size=B)
     batch = bench._random_batch(jax.random.key(1), B)
     state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
@@ -98,6 +99,7 @@ def ours(patch=None, opts=None):
         key, s = carry
         key, k = jax.random.split(key)
         return key, f(k, s)
+    step.compiled = f
     return (step, (jax.random.key(2), state)), [float(losses[k]) for k in ("critic_loss", "actor_loss", "alpha_loss")]
 
 

@@ -33,6 +33,7 @@ import resource
 import statistics
 import sys
 import time
+from unittest import mock
 
 import jax
 
@@ -83,16 +84,6 @@ def _matmul_narrow_dw(x, w, matmul_dtype=None):
     return _plain_matmul(x, w, matmul_dtype)
 
 
-@contextlib.contextmanager
-def _patched(module, name, value):
-    old = getattr(module, name)
-    setattr(module, name, value)
-    try:
-        yield
-    finally:
-        setattr(module, name, old)
-
-
 def budget(steps: dict) -> dict:
     """{name: medians over BLOCKS alternating blocks of CALLS calls: wall, CPU, calling-thread CPU
     (ms per update), minor faults per update, CPU / wall}. Each step's carry in `steps` is replaced
@@ -141,11 +132,10 @@ def main():
         update, state = bench._brax_sgd_step(cg.B)
         steps["brax"] = bench._stepper(update, state, jax.random.PRNGKey(2), 1, None)
     cpu = budget(steps)
-    with _patched(sac, "mean_value_and_grad", _split_mean_value_and_grad):
+    with mock.patch.object(sac, "mean_value_and_grad", _split_mean_value_and_grad):
         steps["split2"], losses["split2"] = cg.ours()
         steps["split2_one_thread"], losses["split2_one_thread"] = cg.ours(opts=ONE_THREAD)
-    with _patched(nets, "matmul", _matmul_narrow_dw):
-        steps["narrow_dw"], losses["narrow_dw"] = cg.ours()
+    steps["narrow_dw"], losses["narrow_dw"] = cg.ours(patch={"matmul": _matmul_narrow_dw})
     assert sac.mean_value_and_grad is chunks.mean_value_and_grad and nets.matmul is _plain_matmul
     r = interleaved_rates(steps, SECONDS, REPEATS)
     print(json.dumps({

@@ -17,7 +17,6 @@ as `jax.jit(compiler_options=)`, so brax's update keeps the defaults.
 """
 
 import contextlib
-import hashlib
 import json
 import re
 import sys
@@ -25,7 +24,7 @@ import sys
 import jax
 
 from gtsjax.bench import interleaved_rates
-from gtsjax.rl import bench, sac
+from gtsjax.rl import bench
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import sac_codegen_256 as cg  # noqa: E402  (its `ours` builds the update with compile options)
@@ -72,16 +71,6 @@ def program_text(text: str) -> str:
     return "\n".join(re.sub(r", metadata=\{[^}]*\}", "", line) for line in lines[start:])
 
 
-def _program_hash(opts):
-    """sha256 of our update's compiled program text under `opts` (`program_text`), for the update
-    without donation (the timed one donates the state): the same for every variant compared."""
-    cfg = sac.SACConfig(batch_size=cg.B)
-    batch = bench._random_batch(jax.random.key(1), cg.B)
-    state = sac.sac_init(jax.random.key(0), cfg, bench.OBS_DIM, bench.ACT_DIM)
-    lowered = jax.jit(lambda k, s: sac.sac_update_unjitted(k, s, batch, cfg)[0]).lower(jax.random.key(2), state)
-    return hashlib.sha256(program_text(lowered.compile(compiler_options=opts).as_text()).encode()).hexdigest()
-
-
 def main():
     args = sys.argv[1:]
     if args and args[0].isdigit():
@@ -94,7 +83,8 @@ def main():
         raise SystemExit(f"sac_options_256.py: unknown variant(s) {', '.join(unknown)}; expected some of {', '.join(VARIANTS)}")
     steps, losses, rejected, differs = {}, {}, {}, {}
     steps["ours"], losses["ours"] = cg.ours()
-    base = _program_hash(None)
+    text = lambda name: program_text(steps[name][0].compiled.as_text())  # noqa: E731
+    base = text("ours")
     for name in names:
         try:
             steps[name], losses[name] = cg.ours(opts=VARIANTS[name])
@@ -103,7 +93,7 @@ def main():
                 raise
             rejected[name] = (str(e).splitlines() or [""])[0][:200]
             continue
-        differs[name] = _program_hash(VARIANTS[name]) != base
+        differs[name] = text(name) != base
     with contextlib.redirect_stdout(sys.stderr):  # brax's imports print to stdout
         update, state = bench._brax_sgd_step(cg.B)
         steps["brax"] = bench._stepper(update, state, jax.random.PRNGKey(2), 1, None)
