@@ -1,5 +1,6 @@
 """The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise
-and wall_clearance."""
+and wall_clearance; and the helpers of two benchmarks/experiments scripts (sac_options_256,
+sac_narrow_products_256)."""
 
 import importlib.util
 from pathlib import Path
@@ -13,6 +14,15 @@ def _script(name):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _experiment(name):
+    """benchmarks/experiments/<name>.py as a module."""
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parents[1] / "benchmarks" / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 wall_contacts = _script("wall_contacts")
@@ -100,10 +110,7 @@ def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_differ
     import jax
     import jax.numpy as jnp
 
-    spec = importlib.util.spec_from_file_location(
-        "sac_options_256", Path(__file__).resolve().parents[1] / "benchmarks" / "experiments" / "sac_options_256.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _experiment("sac_options_256")
     x = jnp.ones((8,))
     a = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
     b = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
@@ -112,3 +119,37 @@ def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_differ
     assert mod.program_text(a) == mod.program_text(b)
     assert mod.program_text(a) != mod.program_text(c)
     assert "metadata=" not in mod.program_text(a) and "sine" in mod.program_text(a)
+
+
+def test_narrow_product_variants_compute_the_networks_they_replace():
+    # sac_narrow_products_256 times its variants as the same update: they must be the same functions.
+    import jax
+
+    from gtsjax.rl import networks as nets
+
+    mod = _experiment("sac_narrow_products_256")
+    ka, kc, ko, kx = jax.random.split(jax.random.key(3), 4)
+    obs, act = jax.random.normal(ko, (5, 7)), jax.random.uniform(kx, (5, 2), minval=-1, maxval=1)
+    actor = nets.actor_init(ka, 7, 2, (16, 16))
+    actor["log_std"]["b"] = actor["log_std"]["b"] + 0.3  # a non-zero bias reaches the output
+    critic = nets.critic_init(kc, 7, 2, (16, 16))
+    feats = nets.critic_obs_features(critic, obs)
+    np.testing.assert_allclose(mod._critic_apply_features_fma(critic, feats, act),
+                               nets.critic_apply_features(critic, feats, act), rtol=1e-5, atol=1e-6)
+    for got, want in zip(mod._actor_apply_one_head(actor, obs), nets.actor_apply(actor, obs)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_kernel_count_includes_a_conditional_branch_and_leaves_out_parameters():
+    import jax
+    import jax.numpy as jnp
+
+    mod = _experiment("sac_narrow_products_256")
+    x = jnp.ones((16, 16))
+    plain = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
+    branched = jax.jit(lambda v: jax.lax.cond(v[0, 0] > 0, lambda u: jnp.tanh(u @ u) + 1.0, lambda u: u, jnp.sin(v) * 2.0)
+                       ).lower(x).compile().as_text()
+    assert mod.kernels(plain) >= 1
+    # the branch's product (and its fusion) count; the conditional itself and the parameters do not
+    assert mod.kernels(branched) >= mod.kernels(plain) + 2
+    assert mod.kernels(jax.jit(lambda v: v).lower(x).compile().as_text()) <= 1
