@@ -8,24 +8,20 @@ from pathlib import Path
 import numpy as np
 
 
-def _script(name):
-    """benchmarks/<name>.py as a module (the folder is not a package)."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+def _script(name, folder="benchmarks"):
+    """<folder>/<name>.py as a module (the folders are not packages)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / folder / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-def _experiment(name):
-    """benchmarks/experiments/<name>.py as a module."""
-    spec = importlib.util.spec_from_file_location(
-        name, Path(__file__).resolve().parents[1] / "benchmarks" / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
 
 wall_contacts = _script("wall_contacts")
+
+
+def _narrow():
+    return _script("sac_narrow_products_256", "benchmarks/experiments")
 
 
 def test_contact_steps_group_by_place_and_name_the_outer_wall():
@@ -110,7 +106,7 @@ def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_differ
     import jax
     import jax.numpy as jnp
 
-    mod = _experiment("sac_options_256")
+    mod = _script("sac_options_256", "benchmarks/experiments")
     x = jnp.ones((8,))
     a = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
     b = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
@@ -124,14 +120,16 @@ def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_differ
 def test_narrow_product_variants_compute_the_networks_they_replace():
     # sac_narrow_products_256 times its variants as the same update: they must be the same functions.
     import jax
+    import jax.numpy as jnp
 
     from gtsjax.rl import networks as nets
 
-    mod = _experiment("sac_narrow_products_256")
+    mod = _narrow()
     ka, kc, ko, kx = jax.random.split(jax.random.key(3), 4)
     obs, act = jax.random.normal(ko, (5, 7)), jax.random.uniform(kx, (5, 2), minval=-1, maxval=1)
     actor = nets.actor_init(ka, 7, 2, (16, 16))
-    actor["log_std"]["b"] = actor["log_std"]["b"] + 0.3  # a non-zero bias reaches the output
+    # one component's bias past LOG_STD_MAX, so the clip has to be there too
+    actor["log_std"]["b"] = actor["log_std"]["b"] + jnp.array([0.3, nets.LOG_STD_MAX + 3.0])
     critic = nets.critic_init(kc, 7, 2, (16, 16))
     feats = nets.critic_obs_features(critic, obs)
     np.testing.assert_allclose(mod._critic_apply_features_fma(critic, feats, act),
@@ -140,16 +138,68 @@ def test_narrow_product_variants_compute_the_networks_they_replace():
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
-def test_kernel_count_includes_a_conditional_branch_and_leaves_out_parameters():
+_HLO = """HloModule m
+
+%fused_computation (p: f32[4]) -> f32[4] {
+  %p = f32[4]{0} parameter(0)
+  %s = f32[4]{0} sine(%p)
+  ROOT %m = f32[4]{0} multiply(%s, %s)
+}
+
+%ynn_body (a: f32[4,4], b: f32[4,4]) -> f32[4,4] {
+  %a = f32[4,4]{1,0} parameter(0)
+  %b = f32[4,4]{1,0} parameter(1)
+  ROOT %d = f32[4,4]{1,0} dot(%a, %b), lhs_contracting_dims={1}, rhs_contracting_dims={0}
+}
+
+%branch_true (t: (f32[4,4])) -> (f32[4,4]) {
+  %t = (f32[4,4]{1,0}) parameter(0)
+  %x = f32[4,4]{1,0} get-tuple-element(%t), index=0
+  %ynn_fusion.1 = f32[4,4]{1,0} fusion(%x, %x), kind=kCustom, calls=%ynn_body, backend_config={"fusion_config":{"kind":"__ynn_fusion"}}
+  %dot.2 = f32[4,4]{1,0} dot(%ynn_fusion.1, %x), lhs_contracting_dims={1}, rhs_contracting_dims={0}
+  ROOT %r = (f32[4,4]{1,0}) tuple(%dot.2)
+}
+
+%branch_false (t.1: (f32[4,4])) -> (f32[4,4]) {
+  %t.1 = (f32[4,4]{1,0}) parameter(0)
+  %x.1 = f32[4,4]{1,0} get-tuple-element(%t.1), index=0
+  %copy.3 = f32[4,4]{1,0} copy(%x.1)
+  ROOT %r.1 = (f32[4,4]{1,0}) tuple(%copy.3)
+}
+
+ENTRY %main (p0: f32[4], p1: f32[4,4], c: pred[]) -> f32[4,4] {
+  %p0 = f32[4]{0} parameter(0)
+  %p1 = f32[4,4]{1,0} parameter(1)
+  %c = pred[] parameter(2)
+  %fusion.4 = f32[4]{0} fusion(%p0), kind=kLoop, calls=%fused_computation
+  %tup = (f32[4,4]{1,0}) tuple(%p1)
+  %conditional.5 = (f32[4,4]{1,0}) conditional(%c, %tup, %tup), true_computation=%branch_true, false_computation=%branch_false
+  ROOT %g = f32[4,4]{1,0} get-tuple-element(%conditional.5), index=0
+}
+"""
+
+
+def test_kernel_count_takes_both_branches_and_leaves_out_fusion_bodies_and_parameters():
+    kernels = _narrow().kernels
+    # fusion.4, the true branch's YNNPACK fusion and dot, the false branch's copy; not the sine and
+    # multiply inside fusion.4, nor the dot inside the YNNPACK fusion
+    want = {"kernels": 4, "ynn_products": 1, "eigen_products": 1}
+    assert kernels(_HLO) == want
+    indexed = _HLO.replace("c: pred[]", "c: s32[]").replace("%c = pred[]", "%c = s32[]").replace(
+        "true_computation=%branch_true, false_computation=%branch_false",
+        "branch_computations={%branch_true, %branch_false}")
+    assert kernels(indexed) == want
+
+
+def test_kernel_count_of_a_compiled_conditional_finds_the_product_in_its_branch():
     import jax
     import jax.numpy as jnp
 
-    mod = _experiment("sac_narrow_products_256")
-    x = jnp.ones((16, 16))
-    plain = jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text()
-    branched = jax.jit(lambda v: jax.lax.cond(v[0, 0] > 0, lambda u: jnp.tanh(u @ u) + 1.0, lambda u: u, jnp.sin(v) * 2.0)
-                       ).lower(x).compile().as_text()
-    assert mod.kernels(plain) >= 1
-    # the branch's product (and its fusion) count; the conditional itself and the parameters do not
-    assert mod.kernels(branched) >= mod.kernels(plain) + 2
-    assert mod.kernels(jax.jit(lambda v: v).lower(x).compile().as_text()) <= 1
+    kernels = _narrow().kernels
+    x = jnp.ones((64, 64))
+    plain = kernels(jax.jit(lambda v: jnp.sin(v) * 2.0).lower(x).compile().as_text())
+    branched = kernels(jax.jit(lambda v: jax.lax.cond(v[0, 0] > 0, lambda u: jnp.tanh(u @ u), lambda u: u,
+                                                      jnp.sin(v) * 2.0)).lower(x).compile().as_text())
+    assert plain["ynn_products"] + plain["eigen_products"] == 0
+    assert branched["ynn_products"] + branched["eigen_products"] == 1
+    assert branched["kernels"] > plain["kernels"]

@@ -2,10 +2,11 @@
 
     MUJOCO_GL=disable python benchmarks/experiments/sac_narrow_products_256.py [B]
 
-Our compiled update runs 63 matrix products against brax's 47: it computes each critic's
-first layer as the shared observation product plus a separate K = act_dim = 2 product of the
-action (6 of them, each writing a B x 256 result that a loop fusion reads back), and the actor's
-mean and log-std heads as two N = 2 products where brax has one N = 4 head. The variants:
+Our compiled update runs more matrix products than brax's (`kernels` below counts them): it
+computes each critic's first layer as the shared observation product plus a separate
+K = act_dim = 2 product of the action (6 of them, each writing a B x 256 result that a loop fusion
+reads back), and the actor's mean and log-std heads as two N = 2 products where brax has one
+N = 4 head. The variants:
   action_fma  the action's share of each critic's first layer as act_dim broadcast multiply-adds
               inside the bias-plus-ReLU fusion (no K = 2 product forward; backward, XLA's
               reductions for the weight and action gradients);
@@ -14,15 +15,16 @@ mean and log-std heads as two N = 2 products where brax has one N = 4 head. The 
   both        the two together.
 Prints one JSON object: updates/s (one update per jitted call, as `gtsjax bench sac` makes them,
 alternating windows, `gtsjax.bench.interleaved_rates`), each over brax's and over ours; the
-kernels of each compiled program (top-level instructions that run: fusions, products, copies,
-in the entry computation and the optimiser's branch); and the three losses of one update from
-the same state and key (equal to ours up to float rounding: the same update).
+kernels of each compiled program and its matrix products among them (`kernels`); and the three
+losses of one update from the same state and key (equal to ours up to float rounding: the same
+update; alpha_loss is 0 at the initial state, log alpha = 0, so the other two are the check).
 """
 
 import contextlib
 import json
 import re
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -31,8 +33,9 @@ from gtsjax.bench import interleaved_rates
 from gtsjax.rl import bench
 from gtsjax.rl import networks as nets
 
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sac_codegen_256 as cg  # noqa: E402  (its `ours` builds the update under a patch)
+import sac_critical_path as cp  # noqa: E402  (its HLO parser)
 
 SECONDS, REPEATS = 3.0, 9
 _plain_mlp_apply = nets.mlp_apply
@@ -67,33 +70,29 @@ VARIANTS = {
 }
 
 
-def kernels(text: str) -> int:
-    """Instructions that run as kernels in a compiled program's entry computation and in the
-    computations its conditionals call (parameters, tuples, constants and bitcasts left out)."""
-    comps, cur, entry = {}, None, None
-    for line in text.splitlines():
-        m = re.match(r"^(ENTRY )?%?([\w.\-]+) [({]", line)
-        if m:
-            cur = m.group(2)
-            comps[cur] = []
-            entry = cur if m.group(1) else entry
-        elif cur is not None:
-            comps[cur].append(line)
-    top = [entry]
-    for line in comps[entry]:
-        m = re.search(r"true_computation=%?([\w.\-]+), false_computation=%?([\w.\-]+)", line)
-        if m:
-            top += list(m.groups())
-        m = re.search(r"branch_computations=\{([^}]*)\}", line)
-        if m:
-            top += [c.strip().lstrip("%") for c in m.group(1).split(",")]
-    skip = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", "conditional"}
-    n = 0
-    for c in top:
-        for line in comps[c]:
-            m = re.match(r"\s*(ROOT )?%?[\w.\-]+ = .*? ([\w\-]+)\(", line)
-            n += bool(m) and m.group(2) not in skip
-    return n
+SKIP = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+
+
+def kernels(text: str) -> dict:
+    """{kernels, ynn_products, eigen_products} of a compiled program's text: the instructions that
+    run as kernels in its entry computation and in every computation its conditionals, loops and
+    calls hold (a loop body's once; both branches of a conditional, though a call runs one), and
+    of those the YNNPACK product fusions and the plain dots (XLA CPU runs those with Eigen)."""
+    entry, comps = cp.computations(text)
+    run, todo, seen = [], [entry], set()
+    while todo:
+        c = todo.pop()
+        if c in seen:
+            continue
+        seen.add(c)
+        for name, op, _, called in comps[c]:
+            if op in cp.CONTAINERS:
+                todo += called
+            elif op not in SKIP:
+                run.append((name, op))
+    ynn = set(re.findall(r'%([\w.\-]+) = [^\n]*? fusion\([^\n]*"kind":"__ynn_fusion"', text))
+    return {"kernels": len(run), "ynn_products": sum(op == "fusion" and n in ynn for n, op in run),
+            "eigen_products": sum(op == "dot" for _, op in run)}
 
 
 def main():
