@@ -38,7 +38,6 @@ import sac_codegen_256 as cg  # noqa: E402  (its `ours` builds the update under 
 import sac_critical_path as cp  # noqa: E402  (its HLO parser)
 
 SECONDS, REPEATS = 3.0, 9
-_plain_mlp_apply = nets.mlp_apply
 
 
 def _critic_apply_features_fma(params, obs_features, action, matmul_dtype=None):
@@ -50,12 +49,12 @@ def _critic_apply_features_fma(params, obs_features, action, matmul_dtype=None):
         z = f + first["b"]
         for i in range(act_dim):  # act_dim is 2: a multiply-add per action component
             z = z + action[..., i:i + 1] * w_a[i]
-        out.append(_plain_mlp_apply({"layers": rest}, jax.nn.relu(z), matmul_dtype=matmul_dtype)[..., 0])
+        out.append(nets.mlp_apply({"layers": rest}, jax.nn.relu(z), matmul_dtype=matmul_dtype)[..., 0])
     return jnp.stack(out)
 
 
 def _actor_apply_one_head(params, obs, matmul_dtype=None):
-    h = _plain_mlp_apply(params["torso"], obs, activate_last=True, matmul_dtype=matmul_dtype)
+    h = nets.mlp_apply(params["torso"], obs, activate_last=True, matmul_dtype=matmul_dtype)
     w = jnp.concatenate([params["mean"]["w"], params["log_std"]["w"]], axis=1)
     b = jnp.concatenate([params["mean"]["b"], params["log_std"]["b"]])
     y = nets.matmul(h, w, matmul_dtype) + b
