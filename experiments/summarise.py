@@ -1,6 +1,9 @@
-"""Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 DIR [DIR ...]`
-or `summarise.py fig3 DIR [DIR ...]` (one DIR per seed; with several, also the pooled medians and
-the paired differences between the agents, or between the curriculum and the standard run)."""
+"""Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 [--unpaired] DIR
+[DIR ...]` or `summarise.py fig3 [--unpaired] DIR [DIR ...]` (one DIR per seed; with several, also
+the pooled medians and the paired differences between the agents, or between the curriculum and
+the standard run, with a bootstrap interval and a sign-flip test over seeds). `--unpaired` draws
+each agent's runs on their own in the bootstrap, as this script did before 2026-12-24 (the tables
+of docs/results.md up to Fig. 4/5 seed 5 were made that way)."""
 
 import csv
 import json
@@ -44,30 +47,57 @@ def _median(runs, key):
     return overtaking_summary(runs, "")[f"median_{key}"]
 
 
-def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = 2000, seed: int = 0):
+def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = 2000, seed: int = 0,
+                       paired: bool = True):
     """Agent `a` minus agent `b` in one setting and metric, over sweeps (seeds) that ran both.
 
     by_seed: {(agent, setting): [runs of seed 0, runs of seed 1, ...]} (lists aligned by seed).
     Returns (per-seed differences of medians, the difference of the pooled medians, its 95 %
-    interval from a two-level bootstrap: seeds drawn with replacement, then each drawn seed's runs
-    of each agent; resamples where either agent has no value are dropped, None if all are)."""
+    interval from a two-level bootstrap: seeds drawn with replacement, then each drawn seed's
+    runs; resamples where either agent has no value are dropped, None if all are).
+
+    paired: run i of both agents is drawn together (run i of `gtsjax eval --scenario A|B` starts
+    every policy from the same state, `evaluate_overtaking`), so the interval keeps what the two
+    agents' runs share; False draws each agent's runs on their own (wider where runs covary)."""
     import numpy as np
 
     ra, rb = by_seed[(a, sc)], by_seed[(b, sc)]
     assert len(ra) == len(rb), f"{a} and {b} in {sc}: {len(ra)} and {len(rb)} sweeps (expected them aligned)"
+    if paired and (bad := [i for i, (x, y) in enumerate(zip(ra, rb)) if len(x) != len(y)]):
+        raise SystemExit(f"summarise.py: {a} and {b} in {sc}: sweep {bad[0]} holds {len(ra[bad[0]])} and "
+                         f"{len(rb[bad[0]])} runs; a paired bootstrap needs the same runs of both (or --unpaired)")
     diff = lambda x, y: None if x is None or y is None else x - y
     per_seed = [diff(_median(x, key), _median(y, key)) for x, y in zip(ra, rb)]
     pooled = diff(_median(sum(ra, []), key), _median(sum(rb, []), key))
     rng, draws = np.random.default_rng(seed), []
-    pick = lambda runs: [runs[i] for i in rng.integers(0, len(runs), len(runs))]
+    draw = lambda runs: rng.integers(0, len(runs), len(runs))
     for _ in range(resamples):
         seeds = rng.integers(0, len(ra), len(ra))
-        d = diff(_median(sum((pick(ra[i]) for i in seeds), []), key),
-                 _median(sum((pick(rb[i]) for i in seeds), []), key))
+        ia = [draw(ra[i]) for i in seeds]
+        ib = ia if paired else [draw(rb[i]) for i in seeds]  # (unpaired: the draws, in order, of before 2026-12-24)
+        d = diff(_median([ra[i][j] for i, js in zip(seeds, ia) for j in js], key),
+                 _median([rb[i][j] for i, js in zip(seeds, ib) for j in js], key))
         if d is not None:
             draws.append(d)
     ci = tuple(float(q) for q in np.percentile(draws, [2.5, 97.5])) if draws else None
     return per_seed, pooled, ci
+
+
+def sign_flip_p(per_seed: list):
+    """Two-sided p of the mean per-seed difference under a sign-flip (randomisation) test: the
+    share of the 2^k ways to flip the signs of the k seeds' differences whose mean is at least as
+    far from 0 as the one observed. It treats each seed as one unit (no assumption on the runs
+    within it) and cannot go below 2 / 2^k (1/32 for six seeds). Seeds without a difference are
+    left out; None if fewer than two remain."""
+    import itertools
+
+    d = [x for x in per_seed if x is not None]
+    if len(d) < 2:
+        return None
+    obs = abs(sum(d))
+    hits = sum(abs(sum(s * x for s, x in zip(signs, d))) >= obs - 1e-9 * (1 + obs)
+               for signs in itertools.product((1, -1), repeat=len(d)))
+    return hits / 2 ** len(d)
 
 
 def _refuse_repeats(roots):
@@ -76,11 +106,12 @@ def _refuse_repeats(roots):
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
 
 
-def fig45(*roots: Path):
+def fig45(*roots: Path, paired: bool = True):
     """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
     with several folders also the medians over all their runs pooled (10 per seed) and, for each
     agent against the one before it, the differences of those medians per seed and pooled, with
-    a 95 % interval over seeds and runs (`paired_differences`)."""
+    a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
+    (`sign_flip_p`)."""
     _refuse_repeats(roots)
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
@@ -107,11 +138,15 @@ def fig45(*roots: Path):
                 # a sweep that lacks either agent is left out of the pair: say which remain
                 over = "" if len(both) == len(roots) else " (" + ", ".join(r.name for r in both) + ")"
                 for name, key in _METRICS:
-                    per, pool, ci = paired_differences(aligned, a, b, sc, key)
+                    per, pool, ci = paired_differences(aligned, a, b, sc, key, paired=paired)
                     interval = "" if ci is None else f" [{ci[0]:+.2f}, {ci[1]:+.2f}]"
-                    lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} |")
+                    p = sign_flip_p(per)
+                    lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
+                                 f"{'n/a' if p is None else f'{p:.3f}'} |")
         if lines:
-            print("\n| difference | setting | metric | per sweep | pooled [95 % interval] |\n|---|---|---|---|---|")
+            kind = "paired" if paired else "unpaired"
+            print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | sign-flip p over sweeps |"
+                  "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
 
 
@@ -142,7 +177,7 @@ def _training_halves(rows: list, half: int):
             laps(late), laps([r for r in rows if r[0] <= half]))
 
 
-def fig3(*roots: Path):
+def fig3(*roots: Path, paired: bool = True):
     """Per seed folder (runs/fig3, runs/fig3_seed1, ... or their copies under benchmarks/results,
     which hold `<run>.metrics.csv` instead of `<run>/metrics.csv`): each run's reward per step and
     wall-contact fraction over its second half of transitions and its median evaluated lap in each
@@ -170,8 +205,26 @@ def fig3(*roots: Path):
             reward, wall, late, early = _training_halves(r, ends[run] // 2)
             print(f"| {root.name} | {run} | {reward:.2f} | {wall:.3f} | {med(late)} | {med(early)} |")
     print()
-    fig45(*roots)
+    fig45(*roots, paired=paired)
+
+
+def main(argv: list) -> None:
+    commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
+    usage = "usage: summarise.py table2 DIR | fig45 [--unpaired] DIR [DIR ...] | fig3 [--unpaired] DIR [DIR ...]"
+    if not argv or argv[0] not in commands:
+        raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")
+    cmd, rest = argv[0], argv[1:]
+    flags = [x for x in rest if x.startswith("--")]
+    dirs = [Path(x) for x in rest if not x.startswith("--")]
+    if bad := [f for f in flags if f != "--unpaired" or cmd == "table2"]:
+        raise SystemExit(f"summarise.py {cmd}: {bad[0]}: unknown option\n{usage}")
+    if not dirs or (cmd == "table2" and len(dirs) != 1):
+        raise SystemExit(f"summarise.py {cmd}: {len(dirs)} folders given\n{usage}")
+    if missing := [d for d in dirs if not d.is_dir()]:
+        raise SystemExit(f"summarise.py {cmd}: {missing[0]}: no such folder (expected a sweep's output folder)")
+    kw = {} if cmd == "table2" else {"paired": "--unpaired" not in flags}
+    commands[cmd](*dirs, **kw)
 
 
 if __name__ == "__main__":
-    {"table2": table2, "fig45": fig45, "fig3": fig3}[sys.argv[1]](*map(Path, sys.argv[2:]))
+    main(sys.argv[1:])

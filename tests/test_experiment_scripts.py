@@ -318,13 +318,62 @@ def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
     by_seed[("agent2", "A")] = [same(3.0), same(0.0)]
     per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s")
     assert per == [1.0, -1.0] and ci == (-1.0, 1.0) and pooled == 0.0
-    # Runs that vary within a seed: each agent's runs are drawn on their own, so the interval widens.
+    # Runs that vary within a seed, agent2's run i 1 s above agent1's run i: drawn in pairs (the
+    # default), every resample differs by 1; drawn on their own, the interval widens.
     spread = lambda lo: [_run(None, None, 0.0, lo + i) for i in range(5)]
     by_seed = {("agent1", "A"): [spread(1.0), spread(1.0)], ("agent2", "A"): [spread(2.0), spread(2.0)]}
-    per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s")
+    assert diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s") == ([1.0, 1.0], 1.0, (1.0, 1.0))
+    per, pooled, ci = diffs(by_seed, "agent2", "agent1", "A", "wall_contact_s", paired=False)
     assert per == [1.0, 1.0] and pooled == 1.0 and ci[0] < 0.0 and ci[1] > 2.0
     # No finished run for one agent: no travel-time difference, not a crash.
     assert diffs(by_seed, "agent2", "agent1", "A", "travel_time_s") == ([None, None], None, None)
+
+
+def test_fig45_paired_bootstrap_refuses_seeds_whose_agents_ran_different_numbers_of_runs():
+    diffs = _load("summarise").paired_differences
+    by_seed = {("agent1", "B"): [[_run(None, None, 0.0, 1.0)] * 3], ("agent2", "B"): [[_run(None, None, 0.0, 2.0)] * 2]}
+    with pytest.raises(SystemExit, match="sweep 0 holds 2 and 3 runs"):
+        diffs(by_seed, "agent2", "agent1", "B", "wall_contact_s")
+    assert diffs(by_seed, "agent2", "agent1", "B", "wall_contact_s", paired=False)[:2] == ([1.0], 1.0)
+
+
+def test_sign_flip_p_counts_the_sign_assignments_at_least_as_extreme_as_observed():
+    p = _load("summarise").sign_flip_p
+    assert p([1.0, 2.0, 3.0]) == 2 / 8  # only all-plus and all-minus reach |6|
+    # |3 - 1 + 2| = 4: of the eight +-3 +-1 +-2 sums, 6, 4, -4 and -6 reach it.
+    assert p([3.0, -1.0, 2.0]) == 4 / 8
+    assert p([1.0, -1.0]) == 1.0
+    assert p([0.5] * 6) == 2 / 64  # six seeds of one sign: the smallest p six seeds can give
+    assert p([None, 1.0]) is None and p([None, 1.0, 2.0]) == 0.5  # seeds without a difference are left out
+
+
+def test_unpaired_bootstrap_reproduces_the_published_six_seed_interval():
+    """docs/results.md's Fig. 4/5 seed-5 table was made before the bootstrap was paired: --unpaired
+    must still give its numbers from the committed raw data."""
+    diffs = _load("summarise").paired_differences
+    roots = [ROOT / "benchmarks" / "results" / f"fig45_2026-12-{d}_seed{s}" for d, s in
+             (("18", 0), ("18", 1), ("18", 2), ("18", 3), ("22", 4), ("22", 5))]
+    if not all(r.is_dir() for r in roots):
+        pytest.skip("the Fig. 4/5 raw data is not in this checkout")
+    runs = lambda agent: [json.loads((r / f"{agent}.B.json").read_text())["runs"] for r in roots]
+    by_seed = {(a, "B"): runs(a) for a in ("agent2", "agent3")}
+    per, pooled, ci = diffs(by_seed, "agent3", "agent2", "B", "travel_time_s", paired=False)
+    assert [round(x, 2) for x in per] == [10.85, 37.85, 37.2, 5.25, 70.25, 18.75]
+    assert round(pooled, 2) == 25.0 and tuple(round(x, 2) for x in ci) == (2.24, 61.75)
+
+
+def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
+    main = _load("summarise").main
+    with pytest.raises(SystemExit, match="fig9: unknown table"):
+        main(["fig9", str(tmp_path)])
+    with pytest.raises(SystemExit, match="no_such: no such folder"):
+        main(["fig45", str(tmp_path / "no_such")])
+    with pytest.raises(SystemExit, match="fig45: --paired: unknown option"):
+        main(["fig45", "--paired", str(tmp_path)])
+    with pytest.raises(SystemExit, match="table2: --unpaired: unknown option"):
+        main(["table2", "--unpaired", str(tmp_path)])
+    with pytest.raises(SystemExit, match="table2: 2 folders given"):
+        main(["table2", str(tmp_path), str(tmp_path)])
 
 
 def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
@@ -338,16 +387,19 @@ def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before
                 json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
-    rows = out[out.index("| difference | setting | metric | per sweep | pooled [95 % interval] |") + 2:]
-    assert rows == ["| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 | +5.00 [+5.00, +5.00] |",
-                    "| agent2 - agent1 | A | car contact (s) | +0.00, +0.00 | +0.00 [+0.00, +0.00] |",
-                    "| agent2 - agent1 | A | wall contact (s) | +0.50, +0.50 | +0.50 [+0.50, +0.50] |"]
+    head = "| difference | setting | metric | per sweep | pooled [95 % interval, paired] | sign-flip p over sweeps |"
+    rows = out[out.index(head) + 2:]
+    assert rows == ["| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 | +5.00 [+5.00, +5.00] | 0.500 |",
+                    "| agent2 - agent1 | A | car contact (s) | +0.00, +0.00 | +0.00 [+0.00, +0.00] | 1.000 |",
+                    "| agent2 - agent1 | A | wall contact (s) | +0.50, +0.50 | +0.50 [+0.50, +0.50] | 0.500 |"]
     # A third sweep without agent2 is left out of the pair, and the rows say which sweeps remain.
     (tmp_path / "s2").mkdir()
     (tmp_path / "s2" / "agent1.A.json").write_text((tmp_path / "s0" / "agent1.A.json").read_text())
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", tmp_path / "s2")
     out = capsys.readouterr().out.splitlines()
-    assert "| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 (s0, s1) | +5.00 [+5.00, +5.00] |" in out
+    assert "| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 (s0, s1) | +5.00 [+5.00, +5.00] | 0.500 |" in out
+    _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", paired=False)
+    assert "pooled [95 % interval, unpaired]" in capsys.readouterr().out
 
 
 def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_folder_layouts(tmp_path, capsys):
@@ -387,7 +439,7 @@ def test_fig3_summary_of_several_seeds_gives_the_standard_run_minus_the_curricul
             (tmp_path / seed / f"{run}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
     _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
-    assert "| standard - curriculum | A | wall contact (s) | +1.00, +1.00 | +1.00 [+1.00, +1.00] |" in out
+    assert "| standard - curriculum | A | wall contact (s) | +1.00, +1.00 | +1.00 [+1.00, +1.00] | 0.500 |" in out
     with pytest.raises(SystemExit, match="s0 given twice"):
         _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1", tmp_path / "s0")
     (tmp_path / "s1" / "standard" / "metrics.csv").write_text(head + "1,a,500,1.0,0.1,90.0\n")  # stopped halfway
