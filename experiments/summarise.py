@@ -30,7 +30,9 @@ def table2(root: Path):
 
 
 def _fig45_row(agent, s, where=""):
-    r = lambda k, nd: None if s[k] is None else round(s[k], nd)  # medians of two runs can be long floats
+    # The runs carry 1 (travel) or 2 (contact) decimals; a median of an even count is a midpoint, so
+    # one decimal more prints it whole (171.15 s, which round(x, 1) turned into 171.1).
+    r = lambda k, nd: None if s[k] is None else round(s[k], nd + 1)
     return (f"| {where}{agent} | {s['scenario']} | {s['all_five_passed']}/{s['runs']} | {r('median_travel_time_s', 1)} | "
             f"{r('median_travel_distance_m', 1)} | {r('median_car_contact_s', 2)} | {r('median_wall_contact_s', 2)} |")
 

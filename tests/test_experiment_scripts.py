@@ -308,6 +308,14 @@ def test_fig45_summary_of_several_seeds_pools_their_runs(tmp_path, capsys):
                     "| 2 sweeps pooled: agent3 | A | 3/4 | 120.0 | 6000.0 | 0.4 | 2.5 |"]
 
 
+def test_fig45_rows_print_a_median_of_an_even_count_whole():
+    from gtsjax.evaluation import overtaking_summary
+
+    runs = [_run(171.1, 9168.3, 0.1, 2.43), _run(171.2, 9168.4, 0.11, 2.44)]
+    row = _load("summarise")._fig45_row("agent2", overtaking_summary(runs, "B"))
+    assert row == "| agent2 | B | 2/2 | 171.15 | 9168.35 | 0.105 | 2.435 |"  # round(171.15, 1) gives 171.1
+
+
 def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
     diffs = _load("summarise").paired_differences
     same = lambda v, n=5: [_run(None, None, 0.0, v) for _ in range(n)]
