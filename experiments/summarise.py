@@ -1,9 +1,10 @@
-"""Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 [--unpaired] DIR
-[DIR ...]` or `summarise.py fig3 [--unpaired] DIR [DIR ...]` (one DIR per seed; with several, also
-the pooled medians and the paired differences between the agents, or between the curriculum and
-the standard run, with a bootstrap interval and a sign-flip test over seeds). `--unpaired` draws
-each agent's runs on their own in the bootstrap, as this script did before 2026-12-24 (the tables
-of docs/results.md up to Fig. 4/5 seed 5 were made that way)."""
+"""Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 [--unpaired]
+[--resamples N] DIR [DIR ...]` or `summarise.py fig3 [...same options] DIR [DIR ...]` (one DIR per
+seed; with several, also the pooled medians and the paired differences between the agents, or
+between the curriculum and the standard run, with a bootstrap interval and a sign-flip test over
+seeds). `--unpaired --resamples 2000` is the bootstrap of before 2026-12-24 (each agent's runs
+drawn on their own, 2,000 resamples), which made the tables of docs/results.md up to Fig. 4/5
+seed 5; the default pairs the runs and draws 10,000 resamples."""
 
 import csv
 import json
@@ -49,8 +50,11 @@ def _median(runs, key):
     return overtaking_summary(runs, "")[f"median_{key}"]
 
 
-def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = 2000, seed: int = 0,
-                       paired: bool = True):
+RESAMPLES = 10_000  # end points move ~1-3 s of travel time between bootstrap seeds at 2,000 (docs/results.md)
+
+
+def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resamples: int = RESAMPLES, seed: int = 0,
+                       paired: bool = True, names: list | None = None):
     """Agent `a` minus agent `b` in one setting and metric, over sweeps (seeds) that ran both.
 
     by_seed: {(agent, setting): [runs of seed 0, runs of seed 1, ...]} (lists aligned by seed).
@@ -59,14 +63,19 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     runs; resamples where either agent has no value are dropped, None if all are).
 
     paired: run i of both agents is drawn together (run i of `gtsjax eval --scenario A|B` starts
-    every policy from the same state, `evaluate_overtaking`), so the interval keeps what the two
-    agents' runs share; False draws each agent's runs on their own (wider where runs covary)."""
+    every policy of the same track and run count from the same state, `evaluate_overtaking`), so
+    the interval keeps what the two agents' runs share; False draws each agent's runs on their own
+    (wider than paired where the two agents' runs covary positively, narrower where negatively).
+    names: the sweeps' folder names, for the error that a paired draw needs equal run counts.
+    (The draws follow numpy's `Generator.integers` stream, which numpy does not promise to keep
+    across versions: the pinned intervals of the tests assume the pinned numpy.)"""
     import numpy as np
 
     ra, rb = by_seed[(a, sc)], by_seed[(b, sc)]
     assert len(ra) == len(rb), f"{a} and {b} in {sc}: {len(ra)} and {len(rb)} sweeps (expected them aligned)"
     if paired and (bad := [i for i, (x, y) in enumerate(zip(ra, rb)) if len(x) != len(y)]):
-        raise SystemExit(f"summarise.py: {a} and {b} in {sc}: sweep {bad[0]} holds {len(ra[bad[0]])} and "
+        where = names[bad[0]] if names else f"sweep {bad[0]}"
+        raise SystemExit(f"summarise.py: {a} and {b} in {sc}: {where} holds {len(ra[bad[0]])} and "
                          f"{len(rb[bad[0]])} runs; a paired bootstrap needs the same runs of both (or --unpaired)")
     diff = lambda x, y: None if x is None or y is None else x - y
     per_seed = [diff(_median(x, key), _median(y, key)) for x, y in zip(ra, rb)]
@@ -89,8 +98,9 @@ def sign_flip_p(per_seed: list):
     """Two-sided p of the mean per-seed difference under a sign-flip (randomisation) test: the
     share of the 2^k ways to flip the signs of the k seeds' differences whose mean is at least as
     far from 0 as the one observed. It treats each seed as one unit (no assumption on the runs
-    within it) and cannot go below 2 / 2^k (1/32 for six seeds). Seeds without a difference are
-    left out; None if fewer than two remain."""
+    within it; under the null each seed's difference is taken as symmetric about 0) and cannot go
+    below 2 / 2^k (1/32 for six seeds). Seeds without a difference are left out; None if fewer
+    than two remain."""
     import itertools
 
     d = [x for x in per_seed if x is not None]
@@ -108,7 +118,7 @@ def _refuse_repeats(roots):
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
 
 
-def fig45(*roots: Path, paired: bool = True):
+def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
     """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
     with several folders also the medians over all their runs pooled (10 per seed) and, for each
     agent against the one before it, the differences of those medians per seed and pooled, with
@@ -129,7 +139,7 @@ def fig45(*roots: Path, paired: bool = True):
 
         for (agent, sc), runs in sorted(by_seed.items()):
             print(_fig45_row(agent, overtaking_summary(sum(runs.values(), []), sc), f"{len(roots)} sweeps pooled: "))
-        fmt, lines = (lambda x: "n/a" if x is None else f"{x:+.2f}"), []
+        lines = []
         agents = agent_order({a for a, _ in by_seed})  # agent2 before agent10
         for b, a in zip(agents, agents[1:]):
             for sc in ("A", "B"):
@@ -140,14 +150,19 @@ def fig45(*roots: Path, paired: bool = True):
                 # a sweep that lacks either agent is left out of the pair: say which remain
                 over = "" if len(both) == len(roots) else " (" + ", ".join(r.name for r in both) + ")"
                 for name, key in _METRICS:
-                    per, pool, ci = paired_differences(aligned, a, b, sc, key, paired=paired)
-                    interval = "" if ci is None else f" [{ci[0]:+.2f}, {ci[1]:+.2f}]"
+                    # medians of an even count are midpoints: travel times 0.05 s apart, contact 0.005 s
+                    nd = 2 if key == "travel_time_s" else 3
+                    fmt = lambda x: "n/a" if x is None else f"{x:+.{nd}f}"
+                    per, pool, ci = paired_differences(aligned, a, b, sc, key, resamples, paired=paired,
+                                                       names=[r.name for r in both])
+                    interval = "" if ci is None else f" [{fmt(ci[0])}, {fmt(ci[1])}]"
                     p = sign_flip_p(per)
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
         if lines:
-            kind = "paired" if paired else "unpaired"
-            print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | sign-flip p over sweeps |"
+            kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
+            print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "
+                  "sign-flip p (mean per-sweep difference) |"
                   "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
 
@@ -179,7 +194,7 @@ def _training_halves(rows: list, half: int):
             laps(late), laps([r for r in rows if r[0] <= half]))
 
 
-def fig3(*roots: Path, paired: bool = True):
+def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
     """Per seed folder (runs/fig3, runs/fig3_seed1, ... or their copies under benchmarks/results,
     which hold `<run>.metrics.csv` instead of `<run>/metrics.csv`): each run's reward per step and
     wall-contact fraction over its second half of transitions and its median evaluated lap in each
@@ -207,24 +222,33 @@ def fig3(*roots: Path, paired: bool = True):
             reward, wall, late, early = _training_halves(r, ends[run] // 2)
             print(f"| {root.name} | {run} | {reward:.2f} | {wall:.3f} | {med(late)} | {med(early)} |")
     print()
-    fig45(*roots, paired=paired)
+    fig45(*roots, paired=paired, resamples=resamples)
 
 
 def main(argv: list) -> None:
     commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
-    usage = "usage: summarise.py table2 DIR | fig45 [--unpaired] DIR [DIR ...] | fig3 [--unpaired] DIR [DIR ...]"
+    usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] DIR [DIR ...] | "
+             "fig3 [--unpaired] [--resamples N] DIR [DIR ...]")
     if not argv or argv[0] not in commands:
         raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")
-    cmd, rest = argv[0], argv[1:]
-    flags = [x for x in rest if x.startswith("--")]
-    dirs = [Path(x) for x in rest if not x.startswith("--")]
-    if bad := [f for f in flags if f != "--unpaired" or cmd == "table2"]:
-        raise SystemExit(f"summarise.py {cmd}: {bad[0]}: unknown option\n{usage}")
+    cmd, rest, kw, dirs = argv[0], list(argv[1:]), {}, []
+    while rest:
+        x = rest.pop(0)
+        if cmd != "table2" and x == "--unpaired":
+            kw["paired"] = False
+        elif cmd != "table2" and x == "--resamples":
+            n = rest.pop(0) if rest else ""
+            if not n.isdigit() or int(n) < 1:
+                raise SystemExit(f"summarise.py {cmd}: --resamples {n or '(missing)'}: expected a whole number >= 1\n{usage}")
+            kw["resamples"] = int(n)
+        elif x.startswith("--"):
+            raise SystemExit(f"summarise.py {cmd}: {x}: unknown option\n{usage}")
+        else:
+            dirs.append(Path(x))
     if not dirs or (cmd == "table2" and len(dirs) != 1):
         raise SystemExit(f"summarise.py {cmd}: {len(dirs)} folders given\n{usage}")
     if missing := [d for d in dirs if not d.is_dir()]:
         raise SystemExit(f"summarise.py {cmd}: {missing[0]}: no such folder (expected a sweep's output folder)")
-    kw = {} if cmd == "table2" else {"paired": "--unpaired" not in flags}
     commands[cmd](*dirs, **kw)
 
 

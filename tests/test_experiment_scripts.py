@@ -313,7 +313,8 @@ def test_fig45_rows_print_a_median_of_an_even_count_whole():
 
     runs = [_run(171.1, 9168.3, 0.1, 2.43), _run(171.2, 9168.4, 0.11, 2.44)]
     row = _load("summarise")._fig45_row("agent2", overtaking_summary(runs, "B"))
-    assert row == "| agent2 | B | 2/2 | 171.15 | 9168.35 | 0.105 | 2.435 |"  # round(171.15, 1) gives 171.1
+    # the median, (171.1 + 171.2) / 2 = 171.14999999999998, gave 171.1 with round(x, 1)
+    assert row == "| agent2 | B | 2/2 | 171.15 | 9168.35 | 0.105 | 2.435 |"
 
 
 def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
@@ -342,6 +343,8 @@ def test_fig45_paired_bootstrap_refuses_seeds_whose_agents_ran_different_numbers
     by_seed = {("agent1", "B"): [[_run(None, None, 0.0, 1.0)] * 3], ("agent2", "B"): [[_run(None, None, 0.0, 2.0)] * 2]}
     with pytest.raises(SystemExit, match="sweep 0 holds 2 and 3 runs"):
         diffs(by_seed, "agent2", "agent1", "B", "wall_contact_s")
+    with pytest.raises(SystemExit, match="fig45_seed4 holds 2 and 3 runs"):
+        diffs(by_seed, "agent2", "agent1", "B", "wall_contact_s", names=["fig45_seed4"])
     assert diffs(by_seed, "agent2", "agent1", "B", "wall_contact_s", paired=False)[:2] == ([1.0], 1.0)
 
 
@@ -357,7 +360,8 @@ def test_sign_flip_p_counts_the_sign_assignments_at_least_as_extreme_as_observed
 
 def test_unpaired_bootstrap_reproduces_the_published_six_seed_interval():
     """docs/results.md's Fig. 4/5 seed-5 table was made before the bootstrap was paired: --unpaired
-    must still give its numbers from the committed raw data."""
+    --resamples 2000 must still give its numbers from the committed raw data (with the pinned
+    numpy, whose `Generator.integers` stream the draws follow)."""
     diffs = _load("summarise").paired_differences
     roots = [ROOT / "benchmarks" / "results" / f"fig45_2026-12-{d}_seed{s}" for d, s in
              (("18", 0), ("18", 1), ("18", 2), ("18", 3), ("22", 4), ("22", 5))]
@@ -365,9 +369,12 @@ def test_unpaired_bootstrap_reproduces_the_published_six_seed_interval():
         pytest.skip("the Fig. 4/5 raw data is not in this checkout")
     runs = lambda agent: [json.loads((r / f"{agent}.B.json").read_text())["runs"] for r in roots]
     by_seed = {(a, "B"): runs(a) for a in ("agent2", "agent3")}
-    per, pooled, ci = diffs(by_seed, "agent3", "agent2", "B", "travel_time_s", paired=False)
+    per, pooled, ci = diffs(by_seed, "agent3", "agent2", "B", "travel_time_s", resamples=2000, paired=False)
     assert [round(x, 2) for x in per] == [10.85, 37.85, 37.2, 5.25, 70.25, 18.75]
     assert round(pooled, 2) == 25.0 and tuple(round(x, 2) for x in ci) == (2.24, 61.75)
+    # ... and the default (paired, 10,000 resamples) the interval that docs/results.md quotes for it.
+    per, pooled, ci = diffs(by_seed, "agent3", "agent2", "B", "travel_time_s")
+    assert round(pooled, 2) == 25.0 and tuple(round(x, 2) for x in ci) == (1.95, 61.85)
 
 
 def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
@@ -382,6 +389,27 @@ def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
         main(["table2", "--unpaired", str(tmp_path)])
     with pytest.raises(SystemExit, match="table2: 2 folders given"):
         main(["table2", str(tmp_path), str(tmp_path)])
+    with pytest.raises(SystemExit, match="fig45: 0 folders given"):
+        main(["fig45", "--unpaired"])
+    with pytest.raises(SystemExit, match="--resamples x: expected a whole number >= 1"):
+        main(["fig45", "--resamples", "x", str(tmp_path)])
+    with pytest.raises(SystemExit, match=r"--resamples \(missing\)"):
+        main(["fig3", str(tmp_path), "--resamples"])
+
+
+def test_summarise_cli_passes_its_bootstrap_options_to_the_table(tmp_path, capsys):
+    from gtsjax.evaluation import overtaking_summary
+
+    for seed in ("s0", "s1"):
+        for agent, wall in (("agent1", 2.0), ("agent2", 3.0)):
+            runs = [_run(100.0, 5000.0, 0.5, wall) for _ in range(3)]
+            (tmp_path / seed).mkdir(exist_ok=True)
+            (tmp_path / seed / f"{agent}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+    main, dirs = _load("summarise").main, [str(tmp_path / "s0"), str(tmp_path / "s1")]
+    main(["fig45", *dirs])
+    assert "pooled [95 % interval, paired, 10,000 resamples]" in capsys.readouterr().out
+    main(["fig45", "--unpaired", "--resamples", "50", *dirs])
+    assert "pooled [95 % interval, unpaired, 50 resamples]" in capsys.readouterr().out
 
 
 def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
@@ -395,19 +423,19 @@ def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before
                 json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
-    head = "| difference | setting | metric | per sweep | pooled [95 % interval, paired] | sign-flip p over sweeps |"
+    head = ("| difference | setting | metric | per sweep | pooled [95 % interval, paired, 10,000 resamples] | "
+            "sign-flip p (mean per-sweep difference) |")
     rows = out[out.index(head) + 2:]
     assert rows == ["| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 | +5.00 [+5.00, +5.00] | 0.500 |",
-                    "| agent2 - agent1 | A | car contact (s) | +0.00, +0.00 | +0.00 [+0.00, +0.00] | 1.000 |",
-                    "| agent2 - agent1 | A | wall contact (s) | +0.50, +0.50 | +0.50 [+0.50, +0.50] | 0.500 |"]
+                    "| agent2 - agent1 | A | car contact (s) | +0.000, +0.000 | +0.000 [+0.000, +0.000] | 1.000 |",
+                    "| agent2 - agent1 | A | wall contact (s) | +0.500, +0.500 | +0.500 [+0.500, +0.500] | 0.500 |"]
     # A third sweep without agent2 is left out of the pair, and the rows say which sweeps remain.
     (tmp_path / "s2").mkdir()
     (tmp_path / "s2" / "agent1.A.json").write_text((tmp_path / "s0" / "agent1.A.json").read_text())
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", tmp_path / "s2")
     out = capsys.readouterr().out.splitlines()
     assert "| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 (s0, s1) | +5.00 [+5.00, +5.00] | 0.500 |" in out
-    _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", paired=False)
-    assert "pooled [95 % interval, unpaired]" in capsys.readouterr().out
+
 
 
 def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_folder_layouts(tmp_path, capsys):
@@ -447,7 +475,7 @@ def test_fig3_summary_of_several_seeds_gives_the_standard_run_minus_the_curricul
             (tmp_path / seed / f"{run}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
     _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
-    assert "| standard - curriculum | A | wall contact (s) | +1.00, +1.00 | +1.00 [+1.00, +1.00] | 0.500 |" in out
+    assert "| standard - curriculum | A | wall contact (s) | +1.000, +1.000 | +1.000 [+1.000, +1.000] | 0.500 |" in out
     with pytest.raises(SystemExit, match="s0 given twice"):
         _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1", tmp_path / "s0")
     (tmp_path / "s1" / "standard" / "metrics.csv").write_text(head + "1,a,500,1.0,0.1,90.0\n")  # stopped halfway
