@@ -1,5 +1,5 @@
 """Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 [--unpaired]
-[--resamples N] DIR [DIR ...]` or `summarise.py fig3 [...same options] DIR [DIR ...]` (one DIR per
+[--resamples N] [--plot FILE.png] DIR [DIR ...]` or `summarise.py fig3 [...same options] DIR [DIR ...]` (one DIR per
 seed; with several, also the pooled medians and the paired differences between the agents, or
 between the curriculum and the standard run, with a bootstrap interval and a sign-flip test over
 seeds). `--unpaired --resamples 2000` is the bootstrap of before 2026-12-24 (each agent's runs
@@ -118,13 +118,15 @@ def _refuse_repeats(roots):
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
 
 
-def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
+def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None):
     """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
     with several folders also the medians over all their runs pooled (10 per seed) and, for each
     agent against the one before it, the differences of those medians per seed and pooled, with
     a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
-    (`sign_flip_p`)."""
+    (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`)."""
     _refuse_repeats(roots)
+    if plot is not None and len(roots) < 2:
+        raise SystemExit(f"summarise.py: --plot {plot}: the differences need at least two sweep folders")
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
     by_seed = {}  # (agent, setting) -> {sweep folder: runs}
@@ -139,7 +141,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
 
         for (agent, sc), runs in sorted(by_seed.items()):
             print(_fig45_row(agent, overtaking_summary(sum(runs.values(), []), sc), f"{len(roots)} sweeps pooled: "))
-        lines = []
+        lines, drawn = [], []
         agents = agent_order({a for a, _ in by_seed})  # agent2 before agent10
         for b, a in zip(agents, agents[1:]):
             for sc in ("A", "B"):
@@ -157,14 +159,58 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
                                                        names=[r.name for r in both])
                     interval = "" if ci is None else f" [{fmt(ci[0])}, {fmt(ci[1])}]"
                     p = sign_flip_p(per)
+                    drawn.append({"pair": f"{a} - {b}, {sc}", "metric": name, "per_seed": per, "pooled": pool,
+                                  "ci": ci, "p": p})
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
+        kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
-            kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
             print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "
                   "sign-flip p (mean per-sweep difference) |"
                   "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
+        if plot is not None:
+            if not drawn:
+                raise SystemExit(f"summarise.py: --plot {plot}: no two agents ran in two of the sweeps, nothing to draw")
+            plot_differences(drawn, plot, f"{len(roots)} seeds, 95 % interval {kind}")
+            print(f"\n{plot}")
+
+
+def plot_differences(rows: list, out: Path, what: str):
+    """A forest plot of `fig45`'s differences: a panel per metric, a line per pair of agents and
+    setting; each seed's difference a grey dot, the pooled one a black diamond with its interval,
+    the sign-flip p beside it. Written atomically (`gtsjax.atomic`); returns the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gtsjax.atomic import atomic_path
+
+    pairs = list(dict.fromkeys(r["pair"] for r in rows))
+    fig, axes = plt.subplots(1, len(_METRICS), figsize=(4.2 * len(_METRICS), 0.5 * len(pairs) + 1.4), squeeze=False)
+    for ax, (name, _) in zip(axes[0], _METRICS):
+        for r in (r for r in rows if r["metric"] == name):
+            y = len(pairs) - 1 - pairs.index(r["pair"])
+            seeds = [d for d in r["per_seed"] if d is not None]
+            ax.plot(seeds, [y] * len(seeds), "o", color="0.6", ms=4, zorder=2)
+            if r["pooled"] is not None:
+                lo, hi = r["ci"] if r["ci"] is not None else (r["pooled"], r["pooled"])
+                ax.errorbar([r["pooled"]], [y], xerr=[[r["pooled"] - lo], [hi - r["pooled"]]], fmt="D", color="k",
+                            ms=5, capsize=3, zorder=3)
+                if r["p"] is not None:  # at the panel's right edge, clear of the dots
+                    ax.text(1.02, y, f"p={r['p']:.3f}", transform=ax.get_yaxis_transform(), fontsize=7, va="center")
+        ax.axvline(0.0, color="0.3", lw=0.8, ls="--", zorder=1)
+        ax.set_yticks(range(len(pairs)), pairs[::-1], fontsize=8)
+        ax.set_ylim(-0.6, len(pairs) - 0.4)
+        ax.set_title(f"difference in {name}", fontsize=9)
+        ax.tick_params(axis="x", labelsize=8)
+    fig.suptitle(f"differences of medians, {what}: dots per seed, diamonds pooled; p: sign-flip over seeds",
+                 fontsize=9)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    return fig
 
 
 _FIG3_COLUMNS = ("transitions", "reward", "wall_frac", "eval_lap_s")
@@ -194,7 +240,7 @@ def _training_halves(rows: list, half: int):
             laps(late), laps([r for r in rows if r[0] <= half]))
 
 
-def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
+def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None):
     """Per seed folder (runs/fig3, runs/fig3_seed1, ... or their copies under benchmarks/results,
     which hold `<run>.metrics.csv` instead of `<run>/metrics.csv`): each run's reward per step and
     wall-contact fraction over its second half of transitions and its median evaluated lap in each
@@ -222,13 +268,13 @@ def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES):
             reward, wall, late, early = _training_halves(r, ends[run] // 2)
             print(f"| {root.name} | {run} | {reward:.2f} | {wall:.3f} | {med(late)} | {med(early)} |")
     print()
-    fig45(*roots, paired=paired, resamples=resamples)
+    fig45(*roots, paired=paired, resamples=resamples, plot=plot)
 
 
 def main(argv: list) -> None:
     commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
-    usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] DIR [DIR ...] | "
-             "fig3 [--unpaired] [--resamples N] DIR [DIR ...]")
+    usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] [--plot FILE.png] DIR [DIR ...] | "
+             "fig3 [same options] DIR [DIR ...]")
     if not argv or argv[0] not in commands:
         raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")
     cmd, rest, kw, dirs = argv[0], list(argv[1:]), {}, []
@@ -241,6 +287,11 @@ def main(argv: list) -> None:
             if not n.isdigit() or int(n) < 1:
                 raise SystemExit(f"summarise.py {cmd}: --resamples {n or '(missing)'}: expected a whole number >= 1\n{usage}")
             kw["resamples"] = int(n)
+        elif cmd != "table2" and x == "--plot":
+            out = rest.pop(0) if rest else ""
+            if not out.endswith(".png"):
+                raise SystemExit(f"summarise.py {cmd}: --plot {out or '(missing)'}: expected a FILE.png\n{usage}")
+            kw["plot"] = Path(out)
         elif x.startswith("--"):
             raise SystemExit(f"summarise.py {cmd}: {x}: unknown option\n{usage}")
         else:

@@ -412,6 +412,33 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_table(tmp_path, capsy
     assert "pooled [95 % interval, unpaired, 50 resamples]" in capsys.readouterr().out
 
 
+def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
+    from gtsjax.evaluation import overtaking_summary
+
+    for seed, shift in (("s0", 0.0), ("s1", 2.0)):
+        for agent, wall in (("agent1", 2.0), ("agent2", 3.0)):
+            runs = [_run(100.0 + (shift if agent == "agent2" else 0.0), 5000.0, 0.5, wall) for _ in range(3)]
+            (tmp_path / seed).mkdir(exist_ok=True)
+            (tmp_path / seed / f"{agent}.B.json").write_text(json.dumps({"summary": overtaking_summary(runs, "B"), "runs": runs}))
+    s, dirs, png = _load("summarise"), [tmp_path / "s0", tmp_path / "s1"], tmp_path / "out" / "diff.png"
+    s.main(["fig45", "--resamples", "200", "--plot", str(png), *map(str, dirs)])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(png) in capsys.readouterr().out
+    assert [p.name for p in png.parent.iterdir()] == ["diff.png"]  # no temporary file left
+    captured = []
+    s.plot_differences = lambda rows, out, what: captured.append((rows, what))
+    s.fig45(*dirs, resamples=200, plot=png)
+    rows, what = captured[0]
+    travel = next(r for r in rows if r["metric"] == "travel time (s)")
+    # agent2 is 0 s and 2 s slower in the two seeds: pooled median difference 1 s; a zero flips to
+    # itself, so every sign assignment reaches |0 + 2| and p = 1
+    assert travel["pair"] == "agent2 - agent1, B" and travel["per_seed"] == [0.0, 2.0] and travel["pooled"] == 1.0
+    assert travel["ci"] == (0.0, 2.0) and travel["p"] == 1.0 and what == "2 seeds, 95 % interval paired, 200 resamples"
+    with pytest.raises(SystemExit, match="the differences need at least two sweep folders"):
+        s.fig45(dirs[0], plot=png)
+    with pytest.raises(SystemExit, match="--plot x.svg: expected a FILE.png"):
+        s.main(["fig45", "--plot", "x.svg", *map(str, dirs)])
+
+
 def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
     from gtsjax.evaluation import overtaking_summary
 
