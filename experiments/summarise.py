@@ -159,7 +159,8 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                                                        names=[r.name for r in both])
                     interval = "" if ci is None else f" [{fmt(ci[0])}, {fmt(ci[1])}]"
                     p = sign_flip_p(per)
-                    drawn.append({"pair": f"{a} - {b}, {sc}", "metric": name, "per_seed": per, "pooled": pool,
+                    drawn.append({"pair": f"{a} - {b}, {sc}" + (f" ({len(both)} sweeps)" if over else ""),
+                                  "metric": name, "per_seed": per, "pooled": pool,
                                   "ci": ci, "p": p})
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
@@ -172,41 +173,42 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
         if plot is not None:
             if not drawn:
                 raise SystemExit(f"summarise.py: --plot {plot}: no two agents ran in two of the sweeps, nothing to draw")
-            plot_differences(drawn, plot, f"{len(roots)} seeds, 95 % interval {kind}")
+            plot_differences(drawn, plot, f"{len(roots)} sweeps, 95 % interval {kind}")
             print(f"\n{plot}")
 
 
 def plot_differences(rows: list, out: Path, what: str):
     """A forest plot of `fig45`'s differences: a panel per metric, a line per pair of agents and
-    setting; each seed's difference a grey dot, the pooled one a black diamond with its interval,
-    the sign-flip p beside it. Written atomically (`gtsjax.atomic`); returns the figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    setting; each seed's difference a grey dot, the pooled one a black diamond, its interval a bar
+    (none where the bootstrap gave none; a percentile interval need not contain the pooled value,
+    so the bar is drawn from its ends, not as errors around the diamond), the sign-flip p at the
+    panel's edge. Written atomically (`gtsjax.atomic`); returns the figure."""
+    from matplotlib.figure import Figure  # not pyplot: no global backend, nothing left open
 
     from gtsjax.atomic import atomic_path
 
     pairs = list(dict.fromkeys(r["pair"] for r in rows))
-    fig, axes = plt.subplots(1, len(_METRICS), figsize=(4.2 * len(_METRICS), 0.5 * len(pairs) + 1.4), squeeze=False)
+    fig = Figure(figsize=(4.2 * len(_METRICS), 0.5 * len(pairs) + 1.4))
+    axes = fig.subplots(1, len(_METRICS), squeeze=False)
     for ax, (name, _) in zip(axes[0], _METRICS):
         for r in (r for r in rows if r["metric"] == name):
             y = len(pairs) - 1 - pairs.index(r["pair"])
             seeds = [d for d in r["per_seed"] if d is not None]
             ax.plot(seeds, [y] * len(seeds), "o", color="0.6", ms=4, zorder=2)
+            if r["ci"] is not None:
+                ax.hlines(y, *r["ci"], color="k", lw=1.5, zorder=3)
+                ax.vlines(r["ci"], y - 0.12, y + 0.12, color="k", lw=1.5, zorder=3)
             if r["pooled"] is not None:
-                lo, hi = r["ci"] if r["ci"] is not None else (r["pooled"], r["pooled"])
-                ax.errorbar([r["pooled"]], [y], xerr=[[r["pooled"] - lo], [hi - r["pooled"]]], fmt="D", color="k",
-                            ms=5, capsize=3, zorder=3)
-                if r["p"] is not None:  # at the panel's right edge, clear of the dots
-                    ax.text(1.02, y, f"p={r['p']:.3f}", transform=ax.get_yaxis_transform(), fontsize=7, va="center")
+                ax.plot([r["pooled"]], [y], "D", color="k", ms=5, zorder=4)
+            if r["p"] is not None:  # at the panel's right edge, clear of the dots
+                ax.text(1.02, y, f"p={r['p']:.3f}", transform=ax.get_yaxis_transform(), fontsize=7, va="center")
         ax.axvline(0.0, color="0.3", lw=0.8, ls="--", zorder=1)
         ax.set_yticks(range(len(pairs)), pairs[::-1], fontsize=8)
         ax.set_ylim(-0.6, len(pairs) - 0.4)
         ax.set_title(f"difference in {name}", fontsize=9)
         ax.tick_params(axis="x", labelsize=8)
-    fig.suptitle(f"differences of medians, {what}: dots per seed, diamonds pooled; p: sign-flip over seeds",
-                 fontsize=9)
+    fig.suptitle(f"differences of medians, {what}: dots per seed, diamonds pooled; p: sign-flip over seeds "
+                 "(descriptive where the row was picked from these seeds)", fontsize=9)
     fig.tight_layout()
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -284,12 +286,12 @@ def main(argv: list) -> None:
             kw["paired"] = False
         elif cmd != "table2" and x == "--resamples":
             n = rest.pop(0) if rest else ""
-            if not n.isdigit() or int(n) < 1:
+            if not (n.isascii() and n.isdigit()) or int(n) < 1:
                 raise SystemExit(f"summarise.py {cmd}: --resamples {n or '(missing)'}: expected a whole number >= 1\n{usage}")
             kw["resamples"] = int(n)
         elif cmd != "table2" and x == "--plot":
             out = rest.pop(0) if rest else ""
-            if not out.endswith(".png"):
+            if not out.lower().endswith(".png"):
                 raise SystemExit(f"summarise.py {cmd}: --plot {out or '(missing)'}: expected a FILE.png\n{usage}")
             kw["plot"] = Path(out)
         elif x.startswith("--"):
@@ -298,6 +300,8 @@ def main(argv: list) -> None:
             dirs.append(Path(x))
     if not dirs or (cmd == "table2" and len(dirs) != 1):
         raise SystemExit(f"summarise.py {cmd}: {len(dirs)} folders given\n{usage}")
+    if "plot" in kw and len(dirs) < 2:  # before any table prints
+        raise SystemExit(f"summarise.py {cmd}: --plot {kw['plot']}: the differences need at least two sweep folders")
     if missing := [d for d in dirs if not d.is_dir()]:
         raise SystemExit(f"summarise.py {cmd}: {missing[0]}: no such folder (expected a sweep's output folder)")
     commands[cmd](*dirs, **kw)

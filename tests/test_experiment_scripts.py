@@ -375,6 +375,12 @@ def test_unpaired_bootstrap_reproduces_the_published_six_seed_interval():
     # ... and the default (paired, 10,000 resamples) the interval that docs/results.md quotes for it.
     per, pooled, ci = diffs(by_seed, "agent3", "agent2", "B", "travel_time_s")
     assert round(pooled, 2) == 25.0 and tuple(round(x, 2) for x in ci) == (1.95, 61.85)
+    # The A row, which results.md's correction is about: +0.25 published, -0.50 with the default.
+    by_seed = {(a, "A"): [json.loads((r / f"{a}.A.json").read_text())["runs"] for r in roots] for a in ("agent2", "agent3")}
+    ci = diffs(by_seed, "agent3", "agent2", "A", "travel_time_s", resamples=2000, paired=False)[2]
+    assert tuple(round(x, 2) for x in ci) == (0.25, 45.95)
+    per, pooled, ci = diffs(by_seed, "agent3", "agent2", "A", "travel_time_s")
+    assert round(pooled, 2) == 23.7 and tuple(round(x, 2) for x in ci) == (-0.5, 46.4)
 
 
 def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
@@ -397,19 +403,31 @@ def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
         main(["fig3", str(tmp_path), "--resamples"])
 
 
-def test_summarise_cli_passes_its_bootstrap_options_to_the_table(tmp_path, capsys):
+def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, capsys):
     from gtsjax.evaluation import overtaking_summary
 
+    head = "chunk,stage,transitions,reward,wall_frac,eval_lap_s\n"
     for seed in ("s0", "s1"):
-        for agent, wall in (("agent1", 2.0), ("agent2", 3.0)):
+        for agent, wall in (("curriculum", 2.0), ("standard", 3.0)):
             runs = [_run(100.0, 5000.0, 0.5, wall) for _ in range(3)]
-            (tmp_path / seed).mkdir(exist_ok=True)
+            (tmp_path / seed / agent).mkdir(parents=True)
+            (tmp_path / seed / agent / "metrics.csv").write_text(head + "1,a,500,1.0,0.1,90.0\n")
             (tmp_path / seed / f"{agent}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
-    main, dirs = _load("summarise").main, [str(tmp_path / "s0"), str(tmp_path / "s1")]
-    main(["fig45", *dirs])
-    assert "pooled [95 % interval, paired, 10,000 resamples]" in capsys.readouterr().out
-    main(["fig45", "--unpaired", "--resamples", "50", *dirs])
-    assert "pooled [95 % interval, unpaired, 50 resamples]" in capsys.readouterr().out
+    s, dirs = _load("summarise"), [str(tmp_path / "s0"), str(tmp_path / "s1")]
+    real, calls = s.paired_differences, []
+    s.paired_differences = lambda *a, **kw: calls.append((a[5] if len(a) > 5 else kw.get("resamples"), kw["paired"])) or real(*a, **kw)
+    for table in ("fig45", "fig3"):
+        calls.clear()
+        s.main([table, *dirs])
+        assert calls == [(10_000, True)] * 3 and "pooled [95 % interval, paired, 10,000 resamples]" in capsys.readouterr().out
+        calls.clear()
+        s.main([table, "--unpaired", "--resamples", "50", *dirs])
+        assert calls == [(50, False)] * 3 and "pooled [95 % interval, unpaired, 50 resamples]" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="fig3: --plot d.png: the differences need at least two sweep folders"):
+        s.main(["fig3", "--plot", "d.png", dirs[0]])
+    assert capsys.readouterr().out == ""  # refused before any table printed
+    with pytest.raises(SystemExit, match="--resamples ²: expected a whole number"):
+        s.main(["fig45", "--resamples", "²", *dirs])
 
 
 def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
@@ -432,11 +450,27 @@ def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(t
     # agent2 is 0 s and 2 s slower in the two seeds: pooled median difference 1 s; a zero flips to
     # itself, so every sign assignment reaches |0 + 2| and p = 1
     assert travel["pair"] == "agent2 - agent1, B" and travel["per_seed"] == [0.0, 2.0] and travel["pooled"] == 1.0
-    assert travel["ci"] == (0.0, 2.0) and travel["p"] == 1.0 and what == "2 seeds, 95 % interval paired, 200 resamples"
+    assert travel["ci"] == (0.0, 2.0) and travel["p"] == 1.0 and what == "2 sweeps, 95 % interval paired, 200 resamples"
     with pytest.raises(SystemExit, match="the differences need at least two sweep folders"):
         s.fig45(dirs[0], plot=png)
     with pytest.raises(SystemExit, match="--plot x.svg: expected a FILE.png"):
         s.main(["fig45", "--plot", "x.svg", *map(str, dirs)])
+
+
+def test_summarise_plot_draws_an_interval_that_misses_the_pooled_value_and_none_where_there_is_none(tmp_path):
+    s = _load("summarise")
+    rows = [{"pair": "agent3 - agent2, B", "metric": name, "per_seed": [1.0, None, 3.0], "pooled": 5.0,
+             "ci": (1.0, 4.0) if name == "travel time (s)" else None, "p": 0.5 if name == "travel time (s)" else None}
+            for name, _ in s._METRICS]
+    fig = s.plot_differences(rows, tmp_path / "f.png", "test")
+    travel, car = fig.axes[0], fig.axes[1]
+    # the bar spans the interval's own ends (1 to 4 s), left of the pooled diamond at 5 s
+    assert [tuple(seg[:, 0]) for seg in travel.collections[0].get_segments()] == [(1.0, 4.0)]
+    assert [tuple(l.get_xdata()) for l in travel.lines if l.get_marker() == "D"] == [(5.0,)]
+    assert [tuple(l.get_xdata()) for l in travel.lines if l.get_marker() == "o"] == [(1.0, 3.0)]
+    assert len(car.collections) == 0  # no interval, no bar
+    assert [x.get_text() for x in travel.texts] == ["p=0.500"] and len(car.texts) == 0
+    assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
@@ -462,7 +496,6 @@ def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", tmp_path / "s2")
     out = capsys.readouterr().out.splitlines()
     assert "| agent2 - agent1 | A | travel time (s) | +5.00, +5.00 (s0, s1) | +5.00 [+5.00, +5.00] | 0.500 |" in out
-
 
 
 def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_folder_layouts(tmp_path, capsys):
