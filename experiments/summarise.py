@@ -154,7 +154,8 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                 for name, key in _METRICS:
                     # medians of an even count are midpoints: travel times 0.05 s apart, contact 0.005 s
                     nd = 2 if key == "travel_time_s" else 3
-                    fmt = lambda x: "n/a" if x is None else f"{x:+.{nd}f}"
+                    # (+ 0.0: a difference that rounds to zero prints +0.000, not -0.000)
+                    fmt = lambda x: "n/a" if x is None else f"{round(x, nd) + 0.0:+.{nd}f}"
                     per, pool, ci = paired_differences(aligned, a, b, sc, key, resamples, paired=paired,
                                                        names=[r.name for r in both])
                     interval = "" if ci is None else f" [{fmt(ci[0])}, {fmt(ci[1])}]"

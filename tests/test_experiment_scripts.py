@@ -317,6 +317,20 @@ def test_fig45_rows_print_a_median_of_an_even_count_whole():
     assert row == "| agent2 | B | 2/2 | 171.15 | 9168.35 | 0.105 | 2.435 |"
 
 
+def test_fig45_difference_that_rounds_to_zero_prints_without_a_minus_sign(tmp_path, capsys):
+    from gtsjax.evaluation import overtaking_summary
+
+    # median(0.45, 0.47) = 0.45999999999999996: minus agent1's 0.46 it is -5.6e-17, once "-0.000"
+    for seed in ("s0", "s1"):
+        for agent, cars in (("agent1", (0.46, 0.46)), ("agent2", (0.45, 0.47))):
+            runs = [_run(100.0, 5000.0, c, 2.0) for c in cars]
+            (tmp_path / seed).mkdir(exist_ok=True)
+            (tmp_path / seed / f"{agent}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+    _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", resamples=20)
+    row = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("| agent2 - agent1 | A | car contact"))
+    assert row.startswith("| agent2 - agent1 | A | car contact (s) | +0.000, +0.000 | +0.000 [") and "-0.000" not in row
+
+
 def test_fig45_paired_differences_carry_the_seed_spread_into_the_interval():
     diffs = _load("summarise").paired_differences
     same = lambda v, n=5: [_run(None, None, 0.0, v) for _ in range(n)]
