@@ -112,10 +112,13 @@ def sign_flip_p(per_seed: list):
     return hits / 2 ** len(d)
 
 
-def _refuse_repeats(roots):
-    """A folder given twice would count its runs twice in the pooled rows and the bootstrap."""
+def _refuse_repeats(roots, plot=None, table="fig45"):
+    """A folder given twice would count its runs twice in the pooled rows and the bootstrap; a
+    plot of differences needs two folders (checked before any table prints)."""
     if (root := repeated(roots)) is not None:
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
+    if plot is not None and len(roots) < 2:
+        raise SystemExit(f"summarise.py {table}: --plot {plot}: the differences need at least two sweep folders")
 
 
 def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None):
@@ -124,9 +127,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
     agent against the one before it, the differences of those medians per seed and pooled, with
     a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
     (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`)."""
-    _refuse_repeats(roots)
-    if plot is not None and len(roots) < 2:
-        raise SystemExit(f"summarise.py: --plot {plot}: the differences need at least two sweep folders")
+    _refuse_repeats(roots, plot)
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
     by_seed = {}  # (agent, setting) -> {sweep folder: runs}
@@ -252,7 +253,7 @@ def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Pa
     curriculum's). Both runs of a folder must have reached the same transitions; the split is at
     half of them, not at the `stage` column, so that both runs are cut at the same point (for
     fig3_curriculum.sh's 1:1 curriculum it is the stage switch)."""
-    _refuse_repeats(roots)
+    _refuse_repeats(roots, plot, "fig3")
     print("| seed folder | run | reward / step, 2nd half | wall-contact fraction, 2nd half | "
           "eval lap 2nd half (median, s) | eval lap 1st half (median, s) |\n|---|---|---|---|---|---|")
     med = lambda xs: "n/a" if not xs else f"{statistics.median(xs):.2f}"
@@ -301,8 +302,6 @@ def main(argv: list) -> None:
             dirs.append(Path(x))
     if not dirs or (cmd == "table2" and len(dirs) != 1):
         raise SystemExit(f"summarise.py {cmd}: {len(dirs)} folders given\n{usage}")
-    if "plot" in kw and len(dirs) < 2:  # before any table prints
-        raise SystemExit(f"summarise.py {cmd}: --plot {kw['plot']}: the differences need at least two sweep folders")
     if missing := [d for d in dirs if not d.is_dir()]:
         raise SystemExit(f"summarise.py {cmd}: {missing[0]}: no such folder (expected a sweep's output folder)")
     commands[cmd](*dirs, **kw)

@@ -21,6 +21,14 @@ def _run(t, d, car, wall, overtaken=5):
             "overtaken": overtaken}
 
 
+def _write_eval(folder, name, setting, runs):
+    """folder/name.setting.json as `gtsjax eval --scenario A|B --json` writes it."""
+    from gtsjax.evaluation import overtaking_summary
+
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{name}.{setting}.json").write_text(json.dumps({"summary": overtaking_summary(runs, setting), "runs": runs}))
+
+
 def test_fig45_medians_take_travel_over_finished_runs_and_contact_over_all():
     m = _load("plot_fig45").medians([_run(100.0, 5000.0, 0.5, 2.0), _run(120.0, 6000.0, 0.1, 1.0),
                                      _run(None, None, 3.0, 9.0, overtaken=4)])
@@ -295,12 +303,9 @@ def test_fig45_sweep_forks_agent2_from_agent1_and_agent3_from_agent2_and_runs_ea
 
 
 def test_fig45_summary_of_several_seeds_pools_their_runs(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     for seed, runs in (("fig45", [_run(100.0, 5000.0, 0.5, 2.0), _run(None, None, 1.0, 4.0, overtaken=4)]),
                        ("fig45_seed1", [_run(120.0, 6000.0, 0.1, 1.0), _run(140.0, 7000.0, 0.3, 3.0)])):
-        (tmp_path / seed).mkdir()
-        (tmp_path / seed / "agent3.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+        _write_eval(tmp_path / seed, "agent3", "A", runs)
     _load("summarise").fig45(tmp_path / "fig45", tmp_path / "fig45_seed1")
     rows = capsys.readouterr().out.splitlines()[2:]
     assert rows == ["| fig45: agent3 | A | 1/2 | 100.0 | 5000.0 | 0.75 | 3.0 |",
@@ -318,14 +323,10 @@ def test_fig45_rows_print_a_median_of_an_even_count_whole():
 
 
 def test_fig45_difference_that_rounds_to_zero_prints_without_a_minus_sign(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     # median(0.45, 0.47) = 0.45999999999999996: minus agent1's 0.46 it is -5.6e-17, once "-0.000"
     for seed in ("s0", "s1"):
         for agent, cars in (("agent1", (0.46, 0.46)), ("agent2", (0.45, 0.47))):
-            runs = [_run(100.0, 5000.0, c, 2.0) for c in cars]
-            (tmp_path / seed).mkdir(exist_ok=True)
-            (tmp_path / seed / f"{agent}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+            _write_eval(tmp_path / seed, agent, "A", [_run(100.0, 5000.0, c, 2.0) for c in cars])
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1", resamples=20)
     row = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("| agent2 - agent1 | A | car contact"))
     assert row.startswith("| agent2 - agent1 | A | car contact (s) | +0.000, +0.000 | +0.000 [") and "-0.000" not in row
@@ -418,15 +419,13 @@ def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
 
 
 def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     head = "chunk,stage,transitions,reward,wall_frac,eval_lap_s\n"
     for seed in ("s0", "s1"):
         for agent, wall in (("curriculum", 2.0), ("standard", 3.0)):
             runs = [_run(100.0, 5000.0, 0.5, wall) for _ in range(3)]
             (tmp_path / seed / agent).mkdir(parents=True)
             (tmp_path / seed / agent / "metrics.csv").write_text(head + "1,a,500,1.0,0.1,90.0\n")
-            (tmp_path / seed / f"{agent}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+            _write_eval(tmp_path / seed, agent, "A", runs)
     s, dirs = _load("summarise"), [str(tmp_path / "s0"), str(tmp_path / "s1")]
     real, calls = s.paired_differences, []
     s.paired_differences = lambda *a, **kw: calls.append((a[5] if len(a) > 5 else kw.get("resamples"), kw["paired"])) or real(*a, **kw)
@@ -445,13 +444,10 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, c
 
 
 def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     for seed, shift in (("s0", 0.0), ("s1", 2.0)):
         for agent, wall in (("agent1", 2.0), ("agent2", 3.0)):
             runs = [_run(100.0 + (shift if agent == "agent2" else 0.0), 5000.0, 0.5, wall) for _ in range(3)]
-            (tmp_path / seed).mkdir(exist_ok=True)
-            (tmp_path / seed / f"{agent}.B.json").write_text(json.dumps({"summary": overtaking_summary(runs, "B"), "runs": runs}))
+            _write_eval(tmp_path / seed, agent, "B", runs)
     s, dirs, png = _load("summarise"), [tmp_path / "s0", tmp_path / "s1"], tmp_path / "out" / "diff.png"
     s.main(["fig45", "--resamples", "200", "--plot", str(png), *map(str, dirs)])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(png) in capsys.readouterr().out
@@ -488,14 +484,9 @@ def test_summarise_plot_draws_an_interval_that_misses_the_pooled_value_and_none_
 
 
 def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     for seed, shift in (("s0", 0.0), ("s1", 10.0)):
         for agent, extra in (("agent1", 0.0), ("agent2", 5.0)):
-            runs = [_run(100.0 + shift + extra, 5000.0, 0.5, 2.0 + extra / 10) for _ in range(3)]
-            (tmp_path / seed).mkdir(exist_ok=True)
-            (tmp_path / seed / f"{agent}.A.json").write_text(
-                json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+            _write_eval(tmp_path / seed, agent, "A", [_run(100.0 + shift + extra, 5000.0, 0.5, 2.0 + extra / 10) for _ in range(3)])
     _load("summarise").fig45(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
     head = ("| difference | setting | metric | per sweep | pooled [95 % interval, paired, 10,000 resamples] | "
@@ -513,8 +504,6 @@ def test_fig45_summary_of_several_seeds_prints_each_agent_against_the_one_before
 
 
 def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_folder_layouts(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     head = "chunk,stage,transitions,reward,wall_frac,eval_lap_s\n"
     # 4 chunks of 250 transitions: the first half ends at 500 (inclusive), the second holds 750 and 1000.
     rows = {"curriculum": ["1,stage1,250,1.0,0.5,90.0", "2,stage1,500,2.0,0.5,", "3,stage2,750,4.0,0.1,80.0",
@@ -525,8 +514,7 @@ def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_fol
     (tmp_path / "runs" / "curriculum").mkdir()  # as the script writes it: <run>/metrics.csv
     (tmp_path / "runs" / "curriculum" / "metrics.csv").write_text(head + "\n".join(rows["curriculum"]) + "\n")
     (tmp_path / "runs" / "standard.metrics.csv").write_text(head + "\n".join(rows["standard"]) + "\n")  # as kept in benchmarks/results
-    runs = [_run(100.0, 5000.0, 0.5, 2.0)]
-    (tmp_path / "runs" / "curriculum.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+    _write_eval(tmp_path / "runs", "curriculum", "A", [_run(100.0, 5000.0, 0.5, 2.0)])
     _load("summarise").fig3(tmp_path / "runs")
     out = capsys.readouterr().out.splitlines()
     assert out[2:4] == ["| runs | curriculum | 4.50 | 0.150 | 80.00 | 90.00 |",
@@ -538,15 +526,12 @@ def test_fig3_summary_splits_training_at_half_the_transitions_and_reads_both_fol
 
 
 def test_fig3_summary_of_several_seeds_gives_the_standard_run_minus_the_curriculum(tmp_path, capsys):
-    from gtsjax.evaluation import overtaking_summary
-
     head = "chunk,stage,transitions,reward,wall_frac,eval_lap_s\n"
     for seed in ("s0", "s1"):
         for run, wall in (("curriculum", 2.0), ("standard", 3.0)):
             (tmp_path / seed / run).mkdir(parents=True)
             (tmp_path / seed / run / "metrics.csv").write_text(head + "1,a,500,1.0,0.1,90.0\n2,b,1000,2.0,0.1,80.0\n")
-            runs = [_run(100.0, 5000.0, 0.5, wall) for _ in range(3)]
-            (tmp_path / seed / f"{run}.A.json").write_text(json.dumps({"summary": overtaking_summary(runs, "A"), "runs": runs}))
+            _write_eval(tmp_path / seed, run, "A", [_run(100.0, 5000.0, 0.5, wall) for _ in range(3)])
     _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1")
     out = capsys.readouterr().out.splitlines()
     assert "| standard - curriculum | A | wall contact (s) | +1.000, +1.000 | +1.000 [+1.000, +1.000] | 0.500 |" in out
