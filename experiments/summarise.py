@@ -1,8 +1,8 @@
 """Tables from experiment outputs: `summarise.py table2 DIR`, `summarise.py fig45 [--unpaired]
-[--resamples N] [--plot FILE.png] DIR [DIR ...]` or `summarise.py fig3 [...same options] DIR [DIR ...]` (one DIR per
+[--resamples N] [--plot FILE.png] [--pairing] DIR [DIR ...]` or `summarise.py fig3 [...same options] DIR [DIR ...]` (one DIR per
 seed; with several, also the pooled medians and the paired differences between the agents, or
 between the curriculum and the standard run, with a bootstrap interval and a sign-flip test over
-seeds). `--unpaired --resamples 2000` is the bootstrap of before 2026-12-24 (each agent's runs
+seeds; `--pairing` adds how much run i of the two agents share). `--unpaired --resamples 2000` is the bootstrap of before 2026-12-24 (each agent's runs
 drawn on their own, 2,000 resamples), which made the tables of docs/results.md up to Fig. 4/5
 seed 5; the default pairs the runs and draws 10,000 resamples."""
 
@@ -94,6 +94,30 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     return per_seed, pooled, ci
 
 
+def pairing_correlation(ra: list, rb: list, key: str):
+    """How much run i of two agents share: the Pearson correlation of agent a's and agent b's run-i
+    values of one metric, each centred on its own sweep's mean (so that differences between seeds
+    do not count), pooled over the sweeps.
+
+    ra, rb: per sweep, the two agents' runs (lists aligned by sweep and by run index). A run pair
+    counts where both have a value (travel time: both passed all five). Returns (r, pairs); r is
+    None with fewer than 3 pairs or no spread. Near 0, the paired bootstrap's interval is the
+    unpaired one's to its own noise; positive, pairing narrows it; negative, widens it."""
+    import numpy as np
+
+    xs, ys = [], []
+    for a, b in zip(ra, rb):
+        both = [(x[key], y[key]) for x, y in zip(a, b) if x[key] is not None and y[key] is not None]
+        if both:
+            x, y = np.array(both, dtype=float).T
+            xs.extend(x - x.mean())
+            ys.extend(y - y.mean())
+    x, y = np.array(xs), np.array(ys)
+    if len(x) < 3 or not (x.std() > 0 and y.std() > 0):
+        return None, len(x)
+    return float(np.corrcoef(x, y)[0, 1]), len(x)
+
+
 def sign_flip_p(per_seed: list):
     """Two-sided p of the mean per-seed difference under a sign-flip (randomisation) test: the
     share of the 2^k ways to flip the signs of the k seeds' differences whose mean is at least as
@@ -121,12 +145,14 @@ def _refuse_repeats(roots, plot=None, table="fig45"):
         raise SystemExit(f"summarise.py {table}: --plot {plot}: the differences need at least two sweep folders")
 
 
-def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None):
+def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None,
+          pairing: bool = False):
     """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
     with several folders also the medians over all their runs pooled (10 per seed) and, for each
     agent against the one before it, the differences of those medians per seed and pooled, with
     a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
-    (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`)."""
+    (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`);
+    `pairing`: also how much run i of the two agents share (`pairing_correlation`)."""
     _refuse_repeats(roots, plot)
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
@@ -142,7 +168,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
 
         for (agent, sc), runs in sorted(by_seed.items()):
             print(_fig45_row(agent, overtaking_summary(sum(runs.values(), []), sc), f"{len(roots)} sweeps pooled: "))
-        lines, drawn = [], []
+        lines, drawn, shared = [], [], []
         agents = agent_order({a for a, _ in by_seed})  # agent2 before agent10
         for b, a in zip(agents, agents[1:]):
             for sc in ("A", "B"):
@@ -166,12 +192,19 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                                   "ci": ci, "p": p})
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
+                    if pairing:
+                        r, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key)
+                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if r is None else f'{r:+.2f}'} |")
         kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
             print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "
                   "sign-flip p (mean per-sweep difference) |"
                   "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
+        if shared:
+            print("\n| agents | setting | metric | run pairs | correlation of run i, centred per sweep |"
+                  "\n|---|---|---|---|---|")
+            print("\n".join(shared))
         if plot is not None:
             if not drawn:
                 raise SystemExit(f"summarise.py: --plot {plot}: no two agents ran in two of the sweeps, nothing to draw")
@@ -244,7 +277,8 @@ def _training_halves(rows: list, half: int):
             laps(late), laps([r for r in rows if r[0] <= half]))
 
 
-def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None):
+def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None,
+         pairing: bool = False):
     """Per seed folder (runs/fig3, runs/fig3_seed1, ... or their copies under benchmarks/results,
     which hold `<run>.metrics.csv` instead of `<run>/metrics.csv`): each run's reward per step and
     wall-contact fraction over its second half of transitions and its median evaluated lap in each
@@ -272,12 +306,12 @@ def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Pa
             reward, wall, late, early = _training_halves(r, ends[run] // 2)
             print(f"| {root.name} | {run} | {reward:.2f} | {wall:.3f} | {med(late)} | {med(early)} |")
     print()
-    fig45(*roots, paired=paired, resamples=resamples, plot=plot)
+    fig45(*roots, paired=paired, resamples=resamples, plot=plot, pairing=pairing)
 
 
 def main(argv: list) -> None:
     commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
-    usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] [--plot FILE.png] DIR [DIR ...] | "
+    usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] [--plot FILE.png] [--pairing] DIR [DIR ...] | "
              "fig3 [same options] DIR [DIR ...]")
     if not argv or argv[0] not in commands:
         raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")
@@ -286,6 +320,8 @@ def main(argv: list) -> None:
         x = rest.pop(0)
         if cmd != "table2" and x == "--unpaired":
             kw["paired"] = False
+        elif cmd != "table2" and x == "--pairing":
+            kw["pairing"] = True
         elif cmd != "table2" and x == "--resamples":
             n = rest.pop(0) if rest else ""
             if not (n.isascii() and n.isdigit()) or int(n) < 1:

@@ -546,3 +546,37 @@ def test_fig3_summary_of_several_seeds_gives_the_standard_run_minus_the_curricul
     (tmp_path / "s1" / "standard" / "metrics.csv").write_text("chunk,transitions\n1,500\n")
     with pytest.raises(SystemExit, match=r"standard/metrics.csv: not a `gtsjax train` metrics.csv \(KeyError"):
         _load("summarise").fig3(tmp_path / "s0", tmp_path / "s1")
+
+
+def test_pairing_correlation_centres_each_sweep_and_skips_runs_without_a_value():
+    corr = _load("summarise").pairing_correlation
+    walls = lambda vs: [_run(None, None, 0.0, v) for v in vs]
+    # Agent b's run i tracks agent a's within each sweep; the sweeps sit 10 s apart, which a
+    # pooled correlation without centring would also count.
+    ra, rb = [walls([1.0, 2.0, 3.0]), walls([11.0, 13.0, 12.0])], [walls([5.0, 6.0, 7.0]), walls([0.0, 2.0, 1.0])]
+    r, n = corr(ra, rb, "wall_contact_s")
+    assert n == 6 and r == pytest.approx(1.0)
+    r, n = corr(ra, [list(reversed(x)) for x in rb], "wall_contact_s")
+    # centred products: sweep 0 -1 + 0 - 1, sweep 1 0 + 1 + 0; each agent's squares sum to 2 + 2
+    assert r == pytest.approx((-2 + 1) / 4)
+    # Travel time counts only run pairs where both passed all five; under 3 pairs, no correlation.
+    ta = [[_run(100.0, 1, 0, 0), _run(None, None, 0, 0), _run(104.0, 1, 0, 0), _run(102.0, 1, 0, 0)]]
+    tb = [[_run(90.0, 1, 0, 0), _run(95.0, 1, 0, 0), _run(None, None, 0, 0), _run(93.0, 1, 0, 0)]]
+    r, n = corr(ta, tb, "travel_time_s")
+    assert (r, n) == (None, 2)
+    assert corr([walls([1.0, 1.0, 1.0])], [walls([1.0, 2.0, 3.0])], "wall_contact_s") == (None, 3)  # no spread
+
+
+def test_pairing_table_reproduces_the_six_seed_correlations_docs_quote(capsys):
+    """docs/results.md ("Pooled intervals"): Agent2's and Agent3's run-i values, centred per seed,
+    correlate at -0.14 to +0.02 over the six seeds (48-60 pairs)."""
+    roots = [ROOT / "benchmarks" / "results" / f"fig45_2026-12-{d}_seed{s}" for d, s in
+             (("18", 0), ("18", 1), ("18", 2), ("18", 3), ("22", 4), ("22", 5))]
+    if not all(r.is_dir() for r in roots):
+        pytest.skip("the Fig. 4/5 raw data is not in this checkout")
+    _load("summarise").main(["fig45", "--pairing", "--resamples", "10", *map(str, roots)])
+    rows = [x for x in capsys.readouterr().out.splitlines() if x.startswith("| agent3, agent2 |")]
+    got = {tuple(c.strip() for c in x.split("|")[2:4]): (int(x.split("|")[4]), float(x.split("|")[5])) for x in rows}
+    assert got == {("A", "travel time (s)"): (58, 0.02), ("A", "car contact (s)"): (60, -0.01),
+                   ("A", "wall contact (s)"): (60, -0.10), ("B", "travel time (s)"): (48, -0.02),
+                   ("B", "car contact (s)"): (60, -0.14), ("B", "wall contact (s)"): (60, -0.07)}
