@@ -94,26 +94,34 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     return per_seed, pooled, ci
 
 
-def pairing_correlation(ra: list, rb: list, key: str):
+def pairing_correlation(ra: list, rb: list, key: str, names: list | None = None):
     """How much run i of two agents share: the Pearson correlation of agent a's and agent b's run-i
-    values of one metric, each centred on its own sweep's mean (so that differences between seeds
-    do not count), pooled over the sweeps.
+    values of one metric, pooled over the sweeps after centring each agent's values of a sweep on
+    their mean over that sweep's counted pairs (so that differences between seeds do not count).
 
-    ra, rb: per sweep, the two agents' runs (lists aligned by sweep and by run index). A run pair
-    counts where both have a value (travel time: both passed all five). Returns (r, pairs); r is
-    None with fewer than 3 pairs or no spread. Near 0, the paired bootstrap's interval is the
-    unpaired one's to its own noise; positive, pairing narrows it; negative, widens it."""
+    ra, rb: per sweep, the two agents' runs (lists aligned by sweep and by run index; a sweep
+    whose two agents ran different numbers of runs is refused, naming it from `names`). A run pair
+    counts where both have a value (travel time: both passed all five), in a sweep with at least
+    two such pairs (one pair alone has nothing to vary within its sweep). Returns (r, pairs); r is
+    None with fewer than 3 pairs or no spread (all centred values zero to float rounding). Near 0,
+    the paired bootstrap's interval is the unpaired one's to its own noise; positive, pairing
+    narrows it; negative, widens it."""
     import numpy as np
 
-    xs, ys = [], []
-    for a, b in zip(ra, rb):
+    xs, ys, scale = [], [], 0.0
+    for i, (a, b) in enumerate(zip(ra, rb, strict=True)):
+        if len(a) != len(b):
+            raise SystemExit(f"summarise.py: {names[i] if names else f'sweep {i}'} holds {len(a)} and {len(b)} "
+                             "runs of the two agents; --pairing needs the same runs of both")
         both = [(x[key], y[key]) for x, y in zip(a, b) if x[key] is not None and y[key] is not None]
-        if both:
+        if len(both) >= 2:
             x, y = np.array(both, dtype=float).T
             xs.extend(x - x.mean())
             ys.extend(y - y.mean())
+            scale = max(scale, float(np.abs(both).max()))
     x, y = np.array(xs), np.array(ys)
-    if len(x) < 3 or not (x.std() > 0 and y.std() > 0):
+    tiny = 1e-9 * max(scale, 1.0)  # centring a constant 0.1 leaves ~1e-17, not 0
+    if len(x) < 3 or not (np.abs(x).max() > tiny and np.abs(y).max() > tiny):
         return None, len(x)
     return float(np.corrcoef(x, y)[0, 1]), len(x)
 
@@ -136,13 +144,15 @@ def sign_flip_p(per_seed: list):
     return hits / 2 ** len(d)
 
 
-def _refuse_repeats(roots, plot=None, table="fig45"):
+def _refuse_repeats(roots, plot=None, table="fig45", pairing=False):
     """A folder given twice would count its runs twice in the pooled rows and the bootstrap; a
-    plot of differences needs two folders (checked before any table prints)."""
+    plot of differences and the pairing table need two folders (checked before any table prints)."""
     if (root := repeated(roots)) is not None:
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
     if plot is not None and len(roots) < 2:
         raise SystemExit(f"summarise.py {table}: --plot {plot}: the differences need at least two sweep folders")
+    if pairing and len(roots) < 2:
+        raise SystemExit(f"summarise.py {table}: --pairing: the pooled pairs need at least two sweep folders")
 
 
 def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None,
@@ -153,7 +163,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
     a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
     (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`);
     `pairing`: also how much run i of the two agents share (`pairing_correlation`)."""
-    _refuse_repeats(roots, plot)
+    _refuse_repeats(roots, plot, pairing=pairing)
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
     by_seed = {}  # (agent, setting) -> {sweep folder: runs}
@@ -193,8 +203,8 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
                     if pairing:
-                        r, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key)
-                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if r is None else f'{r:+.2f}'} |")
+                        corr, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key, [r.name for r in both])
+                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else f'{corr:+.2f}'} |")
         kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
             print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "
@@ -287,7 +297,7 @@ def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Pa
     curriculum's). Both runs of a folder must have reached the same transitions; the split is at
     half of them, not at the `stage` column, so that both runs are cut at the same point (for
     fig3_curriculum.sh's 1:1 curriculum it is the stage switch)."""
-    _refuse_repeats(roots, plot, "fig3")
+    _refuse_repeats(roots, plot, "fig3", pairing)
     print("| seed folder | run | reward / step, 2nd half | wall-contact fraction, 2nd half | "
           "eval lap 2nd half (median, s) | eval lap 1st half (median, s) |\n|---|---|---|---|---|---|")
     med = lambda xs: "n/a" if not xs else f"{statistics.median(xs):.2f}"

@@ -441,6 +441,13 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, c
     assert capsys.readouterr().out == ""  # refused before any table printed
     with pytest.raises(SystemExit, match="--resamples ²: expected a whole number"):
         s.main(["fig45", "--resamples", "²", *dirs])
+    # --pairing: fig3 passes it on, table2 has none, one folder has no pooled pairs.
+    s.main(["fig3", "--pairing", "--resamples", "5", *dirs])
+    assert "| standard, curriculum | A | wall contact (s) | 6 | n/a |" in capsys.readouterr().out  # no spread
+    with pytest.raises(SystemExit, match="table2: --pairing: unknown option"):
+        s.main(["table2", "--pairing", dirs[0]])
+    with pytest.raises(SystemExit, match="fig45: --pairing: the pooled pairs need at least two sweep folders"):
+        s.main(["fig45", "--pairing", dirs[0]])
 
 
 def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
@@ -551,8 +558,8 @@ def test_fig3_summary_of_several_seeds_gives_the_standard_run_minus_the_curricul
 def test_pairing_correlation_centres_each_sweep_and_skips_runs_without_a_value():
     corr = _load("summarise").pairing_correlation
     walls = lambda vs: [_run(None, None, 0.0, v) for v in vs]
-    # Agent b's run i tracks agent a's within each sweep; the sweeps sit 10 s apart, which a
-    # pooled correlation without centring would also count.
+    # Agent b's run i tracks agent a's within each sweep, while across the sweeps a rises by 10 s
+    # and b falls by 5 s: without centring the pooled r would be about -0.89.
     ra, rb = [walls([1.0, 2.0, 3.0]), walls([11.0, 13.0, 12.0])], [walls([5.0, 6.0, 7.0]), walls([0.0, 2.0, 1.0])]
     r, n = corr(ra, rb, "wall_contact_s")
     assert n == 6 and r == pytest.approx(1.0)
@@ -565,6 +572,12 @@ def test_pairing_correlation_centres_each_sweep_and_skips_runs_without_a_value()
     r, n = corr(ta, tb, "travel_time_s")
     assert (r, n) == (None, 2)
     assert corr([walls([1.0, 1.0, 1.0])], [walls([1.0, 2.0, 3.0])], "wall_contact_s") == (None, 3)  # no spread
+    assert corr([walls([0.1, 0.1, 0.1])], [walls([1.0, 2.0, 3.0])], "wall_contact_s") == (None, 3)  # nor to rounding
+    # A sweep with a single counted pair adds nothing (nothing varies within it).
+    lone = [[_run(100.0, 1, 0, 0), _run(None, None, 0, 0)]], [[_run(90.0, 1, 0, 0), _run(95.0, 1, 0, 0)]]
+    assert corr(ta + lone[0], tb + lone[1], "travel_time_s") == (None, 2)
+    with pytest.raises(SystemExit, match="fig45_seed3 holds 3 and 2 runs"):
+        corr([walls([1.0, 2.0, 3.0])], [walls([1.0, 2.0])], "wall_contact_s", ["fig45_seed3"])
 
 
 def test_pairing_table_reproduces_the_six_seed_correlations_docs_quote(capsys):
