@@ -204,7 +204,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
                     if pairing:
                         corr, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key, [r.name for r in both])
-                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else f'{corr:+.2f}'} |")
+                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else f'{round(corr, 2) + 0.0:+.2f}'} |")  # +0.00, not -0.00
         kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
             print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "

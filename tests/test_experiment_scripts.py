@@ -593,3 +593,12 @@ def test_pairing_table_reproduces_the_six_seed_correlations_docs_quote(capsys):
     assert got == {("A", "travel time (s)"): (58, 0.02), ("A", "car contact (s)"): (60, -0.01),
                    ("A", "wall contact (s)"): (60, -0.10), ("B", "travel time (s)"): (48, -0.02),
                    ("B", "car contact (s)"): (60, -0.14), ("B", "wall contact (s)"): (60, -0.07)}
+
+
+def test_pairing_table_prints_a_correlation_that_rounds_to_zero_without_a_minus_sign(tmp_path, capsys):
+    # run-i wall contact of agent2 against agent1's 1-4 s: r = -0.0034, once printed "-0.00"
+    for seed in ("s0", "s1"):
+        _write_eval(tmp_path / seed, "agent1", "A", [_run(100.0, 1.0, 0.5, w) for w in (1.0, 2.0, 3.0, 4.0)])
+        _write_eval(tmp_path / seed, "agent2", "A", [_run(100.0, 1.0, 0.5, w) for w in (1.0, -1.0, -1.0, 0.99)])
+    _load("summarise").main(["fig45", "--pairing", "--resamples", "5", str(tmp_path / "s0"), str(tmp_path / "s1")])
+    assert "| agent2, agent1 | A | wall contact (s) | 8 | +0.00 |" in capsys.readouterr().out
