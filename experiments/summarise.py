@@ -94,13 +94,14 @@ def paired_differences(by_seed: dict, a: str, b: str, sc: str, key: str, resampl
     return per_seed, pooled, ci
 
 
-def pairing_correlation(ra: list, rb: list, key: str, names: list | None = None):
+def pairing_correlation(ra: list, rb: list, key: str, names: list | None = None, what: str = "the two agents"):
     """How much run i of two agents share: the Pearson correlation of agent a's and agent b's run-i
     values of one metric, pooled over the sweeps after centring each agent's values of a sweep on
     their mean over that sweep's counted pairs (so that differences between seeds do not count).
 
     ra, rb: per sweep, the two agents' runs (lists aligned by sweep and by run index; a sweep
-    whose two agents ran different numbers of runs is refused, naming it from `names`). A run pair
+    whose two agents ran different numbers of runs is refused, naming it from `names` and the
+    agents and setting from `what`). A run pair
     counts where both have a value (travel time: both passed all five), in a sweep with at least
     two such pairs (one pair alone has nothing to vary within its sweep). Returns (r, pairs); r is
     None with fewer than 3 pairs or no spread (all centred values zero to float rounding). Near 0,
@@ -111,8 +112,8 @@ def pairing_correlation(ra: list, rb: list, key: str, names: list | None = None)
     xs, ys, scale = [], [], 0.0
     for i, (a, b) in enumerate(zip(ra, rb, strict=True)):
         if len(a) != len(b):
-            raise SystemExit(f"summarise.py: {names[i] if names else f'sweep {i}'} holds {len(a)} and {len(b)} "
-                             "runs of the two agents; --pairing needs the same runs of both")
+            raise SystemExit(f"summarise.py: {what}: {names[i] if names else f'sweep {i}'} holds {len(a)} and "
+                             f"{len(b)} runs; --pairing needs the same runs of both")
         both = [(x[key], y[key]) for x, y in zip(a, b) if x[key] is not None and y[key] is not None]
         if len(both) >= 2:
             x, y = np.array(both, dtype=float).T
@@ -203,7 +204,8 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                     lines.append(f"| {a} - {b} | {sc} | {name} | {', '.join(map(fmt, per))}{over} | {fmt(pool)}{interval} | "
                                  f"{'n/a' if p is None else f'{p:.3f}'} |")
                     if pairing:
-                        corr, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key, [r.name for r in both])
+                        corr, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key, [r.name for r in both],
+                                                      f"{a} and {b} in {sc}")
                         shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else f'{round(corr, 2) + 0.0:+.2f}'} |")  # +0.00, not -0.00
         kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
@@ -211,6 +213,8 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                   "sign-flip p (mean per-sweep difference) |"
                   "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
+        if pairing and not shared:
+            raise SystemExit("summarise.py: --pairing: no two agents ran in two of the sweeps, no run pairs to correlate")
         if shared:
             print("\n| agents | setting | metric | run pairs | correlation of run i, centred per sweep |"
                   "\n|---|---|---|---|---|")

@@ -448,6 +448,11 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, c
         s.main(["table2", "--pairing", dirs[0]])
     with pytest.raises(SystemExit, match="fig45: --pairing: the pooled pairs need at least two sweep folders"):
         s.main(["fig45", "--pairing", dirs[0]])
+    # Two folders but no agent in both: nothing to correlate is refused, not an empty table.
+    _write_eval(tmp_path / "t0", "agent1", "A", [_run(100.0, 1.0, 0.5, 1.0)] * 3)
+    _write_eval(tmp_path / "t1", "agent2", "A", [_run(100.0, 1.0, 0.5, 1.0)] * 3)
+    with pytest.raises(SystemExit, match="--pairing: no two agents ran in two of the sweeps"):
+        s.main(["fig45", "--pairing", "--resamples", "5", str(tmp_path / "t0"), str(tmp_path / "t1")])
 
 
 def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
@@ -576,23 +581,29 @@ def test_pairing_correlation_centres_each_sweep_and_skips_runs_without_a_value()
     # A sweep with a single counted pair adds nothing (nothing varies within it).
     lone = [[_run(100.0, 1, 0, 0), _run(None, None, 0, 0)]], [[_run(90.0, 1, 0, 0), _run(95.0, 1, 0, 0)]]
     assert corr(ta + lone[0], tb + lone[1], "travel_time_s") == (None, 2)
-    with pytest.raises(SystemExit, match="fig45_seed3 holds 3 and 2 runs"):
-        corr([walls([1.0, 2.0, 3.0])], [walls([1.0, 2.0])], "wall_contact_s", ["fig45_seed3"])
+    with pytest.raises(SystemExit, match="agent3 and agent2 in B: fig45_seed3 holds 3 and 2 runs"):
+        corr([walls([1.0, 2.0, 3.0])], [walls([1.0, 2.0])], "wall_contact_s", ["fig45_seed3"], "agent3 and agent2 in B")
 
 
 def test_pairing_table_reproduces_the_six_seed_correlations_docs_quote(capsys):
     """docs/results.md ("Pooled intervals"): Agent2's and Agent3's run-i values, centred per seed,
-    correlate at -0.14 to +0.02 over the six seeds (48-60 pairs)."""
+    correlate at -0.14 to +0.02 over the six seeds (48-60 pairs), Agent1's and Agent2's at -0.10
+    to +0.08 but -0.34 for car contact in B."""
     roots = [ROOT / "benchmarks" / "results" / f"fig45_2026-12-{d}_seed{s}" for d, s in
              (("18", 0), ("18", 1), ("18", 2), ("18", 3), ("22", 4), ("22", 5))]
     if not all(r.is_dir() for r in roots):
         pytest.skip("the Fig. 4/5 raw data is not in this checkout")
     _load("summarise").main(["fig45", "--pairing", "--resamples", "10", *map(str, roots)])
-    rows = [x for x in capsys.readouterr().out.splitlines() if x.startswith("| agent3, agent2 |")]
-    got = {tuple(c.strip() for c in x.split("|")[2:4]): (int(x.split("|")[4]), float(x.split("|")[5])) for x in rows}
-    assert got == {("A", "travel time (s)"): (58, 0.02), ("A", "car contact (s)"): (60, -0.01),
-                   ("A", "wall contact (s)"): (60, -0.10), ("B", "travel time (s)"): (48, -0.02),
-                   ("B", "car contact (s)"): (60, -0.14), ("B", "wall contact (s)"): (60, -0.07)}
+    out = capsys.readouterr().out.splitlines()
+    got = lambda pair: {tuple(c.strip() for c in x.split("|")[2:4]): (int(x.split("|")[4]), float(x.split("|")[5]))
+                        for x in out if x.startswith(f"| {pair} |")}
+    assert got("agent3, agent2") == {("A", "travel time (s)"): (58, 0.02), ("A", "car contact (s)"): (60, -0.01),
+                                     ("A", "wall contact (s)"): (60, -0.10), ("B", "travel time (s)"): (48, -0.02),
+                                     ("B", "car contact (s)"): (60, -0.14), ("B", "wall contact (s)"): (60, -0.07)}
+    agent21 = got("agent2, agent1")
+    assert agent21.pop(("B", "car contact (s)")) == (60, -0.34)
+    assert len(agent21) == 5 and all(-0.10 <= r <= 0.08 for _, r in agent21.values())
+    assert {r for _, r in agent21.values()} >= {-0.10, 0.08}  # the range's two ends
 
 
 def test_pairing_table_prints_a_correlation_that_rounds_to_zero_without_a_minus_sign(tmp_path, capsys):
