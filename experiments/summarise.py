@@ -327,6 +327,9 @@ def main(argv: list) -> None:
     commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
     usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] [--plot FILE.png] [--pairing] DIR [DIR ...] | "
              "fig3 [same options] DIR [DIR ...]")
+    if any(x in ("-h", "--help") for x in argv):
+        print(f"{usage}\n\n{__doc__}")
+        return
     if not argv or argv[0] not in commands:
         raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")
     cmd, rest, kw, dirs = argv[0], list(argv[1:]), {}, []

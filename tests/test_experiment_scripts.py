@@ -398,8 +398,11 @@ def test_unpaired_bootstrap_reproduces_the_published_six_seed_interval():
     assert round(pooled, 2) == 23.7 and tuple(round(x, 2) for x in ci) == (-0.5, 46.4)
 
 
-def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path):
+def test_summarise_cli_names_an_unknown_table_or_a_missing_folder(tmp_path, capsys):
     main = _load("summarise").main
+    for ask in (["--help"], ["fig45", "-h"]):
+        main(ask)  # returns: exit status 0
+        assert capsys.readouterr().out.startswith("usage: summarise.py table2 DIR | fig45 [--unpaired]")
     with pytest.raises(SystemExit, match="fig9: unknown table"):
         main(["fig9", str(tmp_path)])
     with pytest.raises(SystemExit, match="no_such: no such folder"):
