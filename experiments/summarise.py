@@ -165,25 +165,32 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
     (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`);
     `pairing`: also how much run i of the two agents share (`pairing_correlation`)."""
     _refuse_repeats(roots, plot, pairing=pairing)
-    print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
-    print("|---|---|---|---|---|---|---|")
-    by_seed = {}  # (agent, setting) -> {sweep folder: runs}
+    by_seed, rows = {}, []  # (agent, setting) -> {sweep folder: runs}; the per-sweep rows
     for root in roots:
         for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
             d = json.loads(f.read_text())
             agent = f.name.rsplit(".", 2)[0]  # agent names may hold dots
-            print(_fig45_row(agent, d["summary"], f"{root.name}: " if len(roots) > 1 else ""))
+            rows.append(_fig45_row(agent, d["summary"], f"{root.name}: " if len(roots) > 1 else ""))
             by_seed.setdefault((agent, d["summary"]["scenario"]), {})[root] = d["runs"]
+    agents = agent_order({a for a, _ in by_seed})  # agent2 before agent10
+    in_both = lambda a, b, sc: [r for r in roots if r in by_seed.get((a, sc), {}) and r in by_seed.get((b, sc), {})]
+    if (plot is not None or pairing) and not any(
+            len(in_both(a, b, sc)) >= 2 for b, a in zip(agents, agents[1:]) for sc in ("A", "B")):
+        # (checked before any table prints)
+        raise SystemExit(f"summarise.py: {'--plot ' + str(plot) if plot is not None else '--pairing'}: no agent and "
+                         "the one before it (agent2 and agent1, ...) ran in two of the sweeps, nothing to compare")
+    print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
     if len(roots) > 1:
         from gtsjax.evaluation import overtaking_summary
 
         for (agent, sc), runs in sorted(by_seed.items()):
             print(_fig45_row(agent, overtaking_summary(sum(runs.values(), []), sc), f"{len(roots)} sweeps pooled: "))
         lines, drawn, shared = [], [], []
-        agents = agent_order({a for a, _ in by_seed})  # agent2 before agent10
         for b, a in zip(agents, agents[1:]):
             for sc in ("A", "B"):
-                both = [r for r in roots if r in by_seed.get((a, sc), {}) and r in by_seed.get((b, sc), {})]
+                both = in_both(a, b, sc)
                 if len(both) < 2:
                     continue
                 aligned = {(x, sc): [by_seed[(x, sc)][r] for r in both] for x in (a, b)}
@@ -213,15 +220,11 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                   "sign-flip p (mean per-sweep difference) |"
                   "\n|---|---|---|---|---|---|")
             print("\n".join(lines))
-        if pairing and not shared:
-            raise SystemExit("summarise.py: --pairing: no two agents ran in two of the sweeps, no run pairs to correlate")
         if shared:
             print("\n| agents | setting | metric | run pairs | correlation of run i, centred per sweep |"
                   "\n|---|---|---|---|---|")
             print("\n".join(shared))
         if plot is not None:
-            if not drawn:
-                raise SystemExit(f"summarise.py: --plot {plot}: no two agents ran in two of the sweeps, nothing to draw")
             plot_differences(drawn, plot, f"{len(roots)} sweeps, 95 % interval {kind}")
             print(f"\n{plot}")
 
@@ -327,8 +330,8 @@ def main(argv: list) -> None:
     commands = {"table2": table2, "fig45": fig45, "fig3": fig3}
     usage = ("usage: summarise.py table2 DIR | fig45 [--unpaired] [--resamples N] [--plot FILE.png] [--pairing] DIR [DIR ...] | "
              "fig3 [same options] DIR [DIR ...]")
-    if any(x in ("-h", "--help") for x in argv):
-        print(f"{usage}\n\n{__doc__}")
+    if argv[:1] in (["-h"], ["--help"]) or argv[1:2] in (["-h"], ["--help"]):  # not an option's value
+        print(f"{usage}\n\n{__doc__ or ''}")
         return
     if not argv or argv[0] not in commands:
         raise SystemExit(f"summarise.py: {argv[0] + ': unknown table' if argv else 'no table named'}\n{usage}")

@@ -454,8 +454,13 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, c
     # Two folders but no agent in both: nothing to correlate is refused, not an empty table.
     _write_eval(tmp_path / "t0", "agent1", "A", [_run(100.0, 1.0, 0.5, 1.0)] * 3)
     _write_eval(tmp_path / "t1", "agent2", "A", [_run(100.0, 1.0, 0.5, 1.0)] * 3)
-    with pytest.raises(SystemExit, match="--pairing: no two agents ran in two of the sweeps"):
-        s.main(["fig45", "--pairing", "--resamples", "5", str(tmp_path / "t0"), str(tmp_path / "t1")])
+    capsys.readouterr()
+    for opt in (["--pairing"], ["--plot", str(tmp_path / "d.png")]):
+        with pytest.raises(SystemExit, match="no agent and the one before it .* ran in two of the sweeps"):
+            s.main(["fig45", *opt, "--resamples", "5", str(tmp_path / "t0"), str(tmp_path / "t1")])
+        assert capsys.readouterr().out == ""  # refused before any table printed
+    with pytest.raises(SystemExit, match="--plot -h: expected a FILE.png"):  # an option's value, not a call for help
+        s.main(["fig45", "--plot", "-h", *dirs])
 
 
 def test_summarise_plot_draws_each_pair_pooled_with_its_interval_and_the_seeds(tmp_path, capsys):
