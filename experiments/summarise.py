@@ -42,6 +42,11 @@ _METRICS = (("travel time (s)", "travel_time_s"), ("car contact (s)", "car_conta
             ("wall contact (s)", "wall_contact_s"))
 
 
+def _signed(x, nd):
+    """x with its sign and nd decimals; a value that rounds to zero prints +0.0.., not -0.0.."""
+    return f"{round(x, nd) + 0.0:+.{nd}f}"
+
+
 def _median(runs, key):
     """The fig45 median of one metric, as the tables give it (`overtaking_summary`: travel time
     over the runs that passed all five, None if none did; contact times over all runs)."""
@@ -199,8 +204,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                 for name, key in _METRICS:
                     # medians of an even count are midpoints: travel times 0.05 s apart, contact 0.005 s
                     nd = 2 if key == "travel_time_s" else 3
-                    # (+ 0.0: a difference that rounds to zero prints +0.000, not -0.000)
-                    fmt = lambda x: "n/a" if x is None else f"{round(x, nd) + 0.0:+.{nd}f}"
+                    fmt = lambda x: "n/a" if x is None else _signed(x, nd)
                     per, pool, ci = paired_differences(aligned, a, b, sc, key, resamples, paired=paired,
                                                        names=[r.name for r in both])
                     interval = "" if ci is None else f" [{fmt(ci[0])}, {fmt(ci[1])}]"
@@ -213,7 +217,7 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
                     if pairing:
                         corr, n = pairing_correlation(aligned[(a, sc)], aligned[(b, sc)], key, [r.name for r in both],
                                                       f"{a} and {b} in {sc}")
-                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else f'{round(corr, 2) + 0.0:+.2f}'} |")  # +0.00, not -0.00
+                        shared.append(f"| {a}, {b} | {sc} | {name}{over} | {n} | {'n/a' if corr is None else _signed(corr, 2)} |")
         kind = f"{'paired' if paired else 'unpaired'}, {resamples:,} resamples"
         if lines:
             print(f"\n| difference | setting | metric | per sweep | pooled [95 % interval, {kind}] | "
