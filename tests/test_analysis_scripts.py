@@ -1,6 +1,6 @@
 """The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise
-and wall_clearance; and the helpers of two benchmarks/experiments scripts (sac_options_256,
-sac_narrow_products_256)."""
+and wall_clearance; and the helpers of three benchmarks/experiments scripts (sac_options_256,
+sac_narrow_products_256, sac_stacked_critics_256)."""
 
 import importlib.util
 from pathlib import Path
@@ -203,3 +203,27 @@ def test_kernel_count_of_a_compiled_conditional_finds_the_product_in_its_branch(
     assert plain["ynn_products"] + plain["eigen_products"] == 0
     assert branched["ynn_products"] + branched["eigen_products"] == 1
     assert branched["kernels"] > plain["kernels"]
+
+
+def test_stacked_critic_variants_compute_the_twin_critics_they_replace():
+    # sac_stacked_critics_256 times the stacked ensemble as the same update: the same Q values from
+    # the same weights, stacked leaf by leaf, with the rest of the state left as it was.
+    import jax
+    import jax.numpy as jnp
+
+    from gtsjax.rl import networks as nets
+
+    mod = _script("sac_stacked_critics_256", "benchmarks/experiments")
+    kc, ko, kx = jax.random.split(jax.random.key(4), 3)
+    obs, act = jax.random.normal(ko, (5, 7)), jax.random.uniform(kx, (5, 2), minval=-1, maxval=1)
+    critic = nets.critic_init(kc, 7, 2, (16, 12))
+    tree = {"critic": critic, "count": jnp.int32(3), "other": {"w": jnp.ones((2, 2))}}
+    stacked = mod.stack_members(tree)
+    assert stacked["count"] == 3 and stacked["other"]["w"].shape == (2, 2)
+    layers = stacked["critic"]["stacked"]["layers"]
+    assert [layer["w"].shape for layer in layers] == [(2, 9, 16), (2, 16, 12), (2, 12, 1)]
+    np.testing.assert_array_equal(layers[1]["b"][1], critic["members"][1]["layers"][1]["b"])
+    want = nets.critic_apply(critic, obs, act)  # (2, 5)
+    for features in (mod._features, mod._features_wide):
+        got = mod._apply_features(stacked["critic"], features(stacked["critic"], obs), act)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
