@@ -95,6 +95,56 @@ def test_round_trip_arrays(tmp_path):
     assert log.track_scene.entities[0].id == "track"
 
 
+
+def test_non_finite_ego_values_are_json_null_with_their_value_named_and_read_back(tmp_path):
+    # A diverged policy's action is NaN, and logged as given: Python's json writes a bare NaN token,
+    # which Foxglove's JSON.parse rejects; the message holds null and names the value instead.
+    from mcap.reader import make_reader
+
+    blocks = _blocks(1, 5, 2, seed=5)
+    ego = blocks[0][1]
+    ego["action_steer"][:3] = [np.nan, np.inf, -np.inf]
+    ego["reward"][3] = np.nan
+    p = tmp_path / "nan.mcap"
+    _write_synthetic(p, blocks)
+
+    def no_constant(c):
+        raise AssertionError(f"bare {c} in an /ego/step message")
+    with open(p, "rb") as f:
+        msgs = [json.loads(m.data, parse_constant=no_constant)
+                for _, ch, m in make_reader(f).iter_messages() if ch.topic == mcap_io.TOPIC_EGO]
+    assert len(msgs) == 5
+    assert msgs[0]["action_steer"] is None and msgs[0]["nonfinite"] == {"action_steer": "nan"}
+    assert msgs[2]["nonfinite"] == {"action_steer": "-inf"} and msgs[3]["nonfinite"] == {"reward": "nan"}
+    assert "nonfinite" not in msgs[4] and msgs[4]["reward"] == float(ego["reward"][4])
+    got = read_log(p, strict=True).episodes[0].ego
+    np.testing.assert_array_equal(got["action_steer"], ego["action_steer"])  # NaN, inf and -inf come back
+    np.testing.assert_array_equal(got["reward"], ego["reward"])
+    np.testing.assert_array_equal(got["action_throttle"], ego["action_throttle"])
+
+
+def test_a_private_record_is_skipped_not_taken_for_corruption(tmp_path):
+    # MCAP reserves opcodes 0x80-0xFF for private records, which readers skip; once the reader
+    # stopped at one as "corrupt" and dropped every message after it.
+    import struct
+
+    blocks = _blocks(2, 3, 2, seed=6)
+    p = tmp_path / "plain.mcap"
+    _write_synthetic(p, blocks)
+    data = p.read_bytes()
+    (header_len,) = struct.unpack_from("<Q", data, 9)
+    cut = 8 + 9 + header_len  # after the magic and the header record
+    for op in (0x80, 0x90, 0xFF):
+        q = tmp_path / f"private{op:x}.mcap"
+        q.write_bytes(data[:cut] + bytes([op]) + struct.pack("<Q", 3) + b"abc" + data[cut:])
+        log = read_log(q, strict=True)
+        assert log.problem is None and log.episodes[0].n_steps == 6, op
+        np.testing.assert_array_equal(log.episodes[0].cars["x"], _concat(blocks)[0]["x"])
+    q = tmp_path / "zero.mcap"  # 0x00 is no record type at all: still corruption
+    q.write_bytes(data[:cut] + bytes([0]) + struct.pack("<Q", 3) + b"abc" + data[cut:])
+    with pytest.raises(LogReadError, match="unknown record type 0x00"):
+        read_log(q, strict=True)
+
 def test_truncated_file_recovers_everything_up_to_each_flush(tmp_path):
     blocks = _blocks(5, 4, 2, seed=1)
     p = tmp_path / "full.mcap"
@@ -358,3 +408,37 @@ def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
     again = resimulate(log)
     np.testing.assert_array_equal(again[0]["cars"]["x"], log.episodes[0].cars["x"])
     np.testing.assert_array_equal(again[0]["ego"]["action_steer"], log.episodes[0].ego["action_steer"])
+    assert len(ident["policy_sha256"]) == 64
+    (run / "metrics.csv").write_text("step\n1\n")  # training appends to its run: the policy is the same
+    resimulate(log)
+    # Retrained (the policy file rewritten): a replay of this log would drive another policy. It
+    # once did, silently, since nothing compared the recorded digest.
+    pol.save_policy(run, nets.actor_init(jax.random.key(4), OBS_DIM, 2, (16, 16)), ObsNormalizer.identity(),
+                    {"algo": "sac", "hidden": [16, 16], "action_scale": [0.5236, 1.0], "step": 8,
+                     "config": {"wall_friction": 0.6, "substeps": 4}})
+    with pytest.raises(LogReadError, match=r"policy\.safetensors has SHA-256 .* another policy"):
+        resimulate(log)
+    # A log from before the policy file's digest holds the directory's only: changed, it warns.
+    del log.metadata["gtsjax.run"]["ego_driver"]["policy_sha256"]
+    with pytest.warns(UserWarning, match="the directory changed since the log was recorded"):
+        resimulate(log)
+
+
+def test_resimulate_imports_only_gtsjax_drivers_a_log_names(recorded, tmp_path, monkeypatch):
+    # A log's metadata names the code its replay imports and calls: a crafted file once made
+    # resimulate import any module it named (running its top-level code).
+    from gtsjax.logging import resimulate
+
+    (tmp_path / "evil_mod.py").write_text("import pathlib\npathlib.Path(__file__).with_name('RAN').touch()\n"
+                                          "def f(*a):\n    return None\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for field in ("opponent_driver", "driver_params", "ego_driver"):
+        log = read_log(recorded[0], strict=True)
+        run = log.metadata["gtsjax.run"]
+        if field == "ego_driver":
+            run["ego_driver"] = {**run["ego_driver"], "function": "evil_mod:f"}
+        else:
+            run[field] = "evil_mod:f"
+        with pytest.raises(LogReadError, match=r"is 'evil_mod:f'; expected one of gtsjax's own functions"):
+            resimulate(log)
+        assert not (tmp_path / "RAN").exists(), field

@@ -22,7 +22,9 @@ Metadata records (mcap metadata maps str -> str; structured values are JSON):
   gtsjax.vehicle  the vehicle parameters as readable numbers (a copy, for people and Foxglove)
 
 Floats in JSON messages are float32 values printed by Python's repr of the float64 that holds them:
-reading them back and casting to float32 gives the exact recorded bits. inf (no lap yet) is null.
+reading them back and casting to float32 gives the exact recorded bits. inf (no lap yet) is null;
+a non-finite ego action or reward is null too, with 'nan', 'inf' or '-inf' in the message's
+`nonfinite` object (JSON has no such numbers, and Foxglove's parser rejects Python's NaN token).
 
 Reading: `read_log(path)` returns every complete message. A truncated or corrupt file (a killed
 recorder, a partial copy) is read record by record; everything complete is recovered and
@@ -106,7 +108,10 @@ EGO_STEP_SCHEMA = {
     "description": "The ego's action (as given to the env, before clipping) and the reward of the step.",
     "type": "object",
     "properties": {"episode": {"type": "integer"}, "step": {"type": "integer"}, "t": _NUM,
-                   "reward": _NUM, "action_steer": _NUM, "action_throttle": _NUM},
+                   "reward": _OPT_NUM, "action_steer": _OPT_NUM, "action_throttle": _OPT_NUM,
+                   "nonfinite": {"type": "object", "additionalProperties": {"type": "string"},
+                                 "description": "the fields that are null because their value was not "
+                                                "finite: 'nan', 'inf' or '-inf' (JSON has no such numbers)"}},
 }
 EPISODE_SCHEMA = {
     "title": "gtsjax.Episode",
@@ -141,6 +146,18 @@ def decode_array(d: dict) -> np.ndarray:
 def _f(x) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+_NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+
+def _ego_value(d: dict, f: str) -> float:
+    """An /ego/step field as written: null with its 'nan', 'inf' or '-inf' in `nonfinite`."""
+    v = d[f]
+    if v is not None:
+        return v
+    nonfinite = d.get("nonfinite")
+    return _NONFINITE.get(nonfinite.get(f) if isinstance(nonfinite, dict) else None, math.nan)
 
 
 # ---------------------------------------------------------------------------- foxglove messages
@@ -331,7 +348,11 @@ class LogWriter:
             self._add(self._ch[TOPIC_TF], t_ns, enc.tf(t_ns, x, y, yaw, act).SerializeToString())
             self._add(self._ch[TOPIC_LIDAR], t_ns, enc.lidar(t_ns, lid[k]).SerializeToString())
             e = {"episode": episode, "step": step, "t": t}
-            e.update({f: egos[f][k] for f in EGO_FIELDS})
+            for f in EGO_FIELDS:  # a policy's action can be NaN; JSON (and Foxglove) take no NaN token
+                v = egos[f][k]
+                e[f] = _f(v)
+                if e[f] is None:
+                    e.setdefault("nonfinite", {})[f] = repr(float(v))
             self._add(self._ch[TOPIC_EGO], t_ns, json.dumps(e).encode())
             for i in range(self.n_cars):
                 m = {"episode": episode, "step": step, "t": t, "car": i, "ego": i == 0}
@@ -464,7 +485,7 @@ def _iter_records(data: bytes):
                 else:
                     yield "problem", f"corrupt: record at byte {pos} cannot be parsed ({type(e).__name__})"
                     return
-        elif op == 0 or op > 0x80:
+        elif op == 0:  # 0x00 is no record type; other unknown ones (0x80-0xFF: private) are skipped, as the spec says
             yield "problem", f"corrupt: unknown record type 0x{op:02x} at byte {pos}"
             return
         pos = end
@@ -565,7 +586,7 @@ def read_log(path, strict: bool = False) -> RecordedLog:
                 cars[f] = arr.astype(np.float32)
             else:
                 cars[f] = np.array(col, dtype=dt)
-        ego = {f: np.array([ego_rows[k][1][f] for k in ks], np.float64).astype(dt)
+        ego = {f: np.array([_ego_value(ego_rows[k][1], f) for k in ks], np.float64).astype(dt)
                for f, dt in EGO_FIELDS.items()}
         episodes.append(EpisodeLog(
             index=e, step=np.array([k[1] for k in ks], np.int64),

@@ -11,7 +11,7 @@ Ego drivers (`--driver`):
   DIR     a trained policy, loaded by `gtsjax.rl.policy.load_policy(DIR)` as
           `(policy_apply, pparams, meta)` with `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env
           actions (deterministic). The identity in the log is the policy's metadata + the
-          directory's path and SHA-256.
+          directory's path and SHA-256 + the SHA-256 of its policy file, which a replay checks.
 
 Randomness: key = PRNGKey(seed); k_reset, k_run = split(key). Episode e resets with
 fold_in(k_reset, e); its step t (1-based) uses fold_in(fold_in(k_run, e), t), split into the
@@ -28,6 +28,7 @@ import importlib
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -62,7 +63,22 @@ class RecordConfig:
 
 
 # ---------------------------------------------------------------------------- drivers
-def _import(ref: str):
+# Every 'module:function' a gtsjax log has ever named (drivers, their parameters, the random ego).
+# A log's metadata names the code a replay runs; importing any other name would run code of the
+# file's choosing, so nothing outside this list is imported.
+LOG_FUNCTIONS = frozenset({
+    "gtsjax.opponents.ai:ai_driver", "gtsjax.opponents.ai:ai_driver_params",
+    "gtsjax.opponents.scripted:scripted_driver", "gtsjax.opponents.scripted:centre_line_driver_params",
+    "gtsjax.opponents.scripted:default_driver_params", "gtsjax.logging.record:random_driver",
+})
+
+
+def _import(ref, field: str = "driver"):
+    """The function that `ref` ('module:function', one of LOG_FUNCTIONS) names; LogReadError naming
+    the metadata field otherwise, before anything is imported."""
+    if not isinstance(ref, str) or ref not in LOG_FUNCTIONS:
+        raise io_.LogReadError(f"gtsjax.run {field} is {ref!r}; expected one of gtsjax's own functions: "
+                               + ", ".join(sorted(LOG_FUNCTIONS)))
     mod, name = ref.split(":")
     return getattr(importlib.import_module(mod), name)
 
@@ -106,8 +122,10 @@ def _dir_digest(d: Path) -> str:
     return h.hexdigest()
 
 
-def resolve_ego(spec: str) -> tuple[Callable, dict]:
-    """(ego(key, state, obs, params) -> (G, 2), identity dict) for a --driver value."""
+def resolve_ego(spec: str, dir_digest: bool = True) -> tuple[Callable, dict]:
+    """(ego(key, state, obs, params) -> (G, 2), identity dict) for a --driver value; `dir_digest`:
+    whether a policy's identity includes the SHA-256 of its whole directory (a replay needs it only
+    for logs older than the policy file's own digest)."""
     if spec == "random":
         return random_driver, {"kind": "random", "function": "gtsjax.logging.record:random_driver"}
     if spec == "ai":
@@ -118,7 +136,7 @@ def resolve_ego(spec: str) -> tuple[Callable, dict]:
         raise _user_error(f"--driver {spec}: expected 'ai', 'random' or a directory with a trained policy")
     if not d.is_dir():
         raise _user_error(f"--driver {spec}: a trained policy is a directory, not a file")
-    from gtsjax.rl.policy import load_policy
+    from gtsjax.rl.policy import POLICY_FILE, load_policy
 
     apply, pparams, pmeta = load_policy(d)
 
@@ -126,7 +144,12 @@ def resolve_ego(spec: str) -> tuple[Callable, dict]:
         return apply(pparams, obs)
 
     ident = {k: v for k, v in dict(pmeta).items() if _jsonable(v)}
-    ident.update({"kind": "policy", "path": str(d.resolve()), "sha256": _dir_digest(d)})
+    # sha256: the whole directory (what older logs hold); policy_sha256: the one file the policy
+    # loads from, which a replay checks (training rewrites it at every save).
+    ident.update({"kind": "policy", "path": str(d.resolve()),
+                  "policy_sha256": hashlib.sha256((d / POLICY_FILE).read_bytes()).hexdigest()})
+    if dir_digest:
+        ident["sha256"] = _dir_digest(d)
 
     def ego(key, state, obs, params):
         return pol(key, obs)
@@ -142,13 +165,32 @@ def _jsonable(v) -> bool:
     return True
 
 
+def _check_same_policy(recorded: dict, now: dict, where: str) -> None:
+    """LogReadError when the policy a replay would drive is not the one the log recorded (its file's
+    SHA-256 differs); a warning for logs from before that digest, whose directory changed since."""
+    from gtsjax.rl.policy import POLICY_FILE
+    if "policy_sha256" in recorded:
+        if recorded["policy_sha256"] != now["policy_sha256"]:
+            raise io_.LogReadError(
+                f"{where}: {POLICY_FILE} has SHA-256 {now['policy_sha256'][:16]}..., but the log was recorded "
+                f"with {str(recorded['policy_sha256'])[:16]}...: another policy (retrained or overwritten "
+                f"since); pass policy_dir= a directory holding the recorded policy")
+    elif recorded.get("sha256") != now["sha256"]:
+        warnings.warn(f"{where}: the directory changed since the log was recorded, and the log (older than "
+                      f"the policy file's digest) cannot tell whether its policy did: the replay may differ",
+                      stacklevel=3)
+
+
 def _ego_from_identity(ident: dict, policy_dir=None) -> Callable:
     kind = ident.get("kind")
     if kind in ("random", "ai"):
-        fn = _import(ident["function"])
+        fn = _import(ident.get("function"), "ego_driver.function")
         return fn if kind == "random" else _line_ego(fn)
     if kind == "policy":
-        return resolve_ego(str(policy_dir or ident["path"]))[0]
+        where = str(policy_dir or ident["path"])
+        ego, now = resolve_ego(where, dir_digest="policy_sha256" not in ident)
+        _check_same_policy(ident, now, where)
+        return ego
     raise io_.LogReadError(f"unknown ego driver in the log: {ident}")
 
 
@@ -334,7 +376,7 @@ def params_from_meta(meta: dict, env, track):
     """Rebuild EnvParams exactly from the gtsjax.track and gtsjax.params metadata. The tree's
     structure comes from the code named in the log (driver_params); every value from the file."""
     run = meta["gtsjax.run"]
-    dp = _import(run["driver_params"])(track)
+    dp = _import(run.get("driver_params"), "driver_params")(track)
     template = env.default_params(track, run["scenario"], driver=dp)
     no_track = template.replace(track=None)
     flat, treedef = jax.tree_util.tree_flatten_with_path(no_track)
@@ -442,7 +484,7 @@ def resimulate(log, policy_dir=None) -> list[dict]:
     env = Env(n_sims=envc["n_sims"], n_egos=envc["n_egos"], n_opponents=envc["n_opponents"],
               substeps=envc["substeps"], lidar_window=envc["lidar_window"],
               wall_window=envc.get("wall_window"), point_spacing=float(track.ds),
-              driver=_import(run["opponent_driver"]))
+              driver=_import(run.get("opponent_driver"), "opponent_driver"))
     params = params_from_meta(meta, env, track)
     ego = _ego_from_identity(run["ego_driver"], policy_dir)
     out: dict[int, list] = {}
