@@ -110,6 +110,20 @@ def test_changing_traced_params_never_recompiles(expressway):
     assert step._cache_size() == 1
 
 
+def test_the_opponents_drive_the_car_the_params_give_on_its_own_speed_profile(expressway):
+    # The default driver params once came from the Audi whatever `vehicle` was: with less grip the
+    # opponents drove the Audi's speeds, line and tables in a car that cannot take them.
+    from gtsjax.opponents.ai import ai_driver_params
+    from gtsjax.vehicle import audi_tt_cup
+
+    env = Env.for_track(expressway, n_sims=1, n_egos=1, n_opponents=1)
+    slippery = audi_tt_cup().replace(mu=jnp.float32(1.2))
+    got = env.default_params(expressway, scenario="stage2", vehicle=slippery).driver
+    np.testing.assert_array_equal(got.speed, ai_driver_params(expressway, slippery).speed)
+    np.testing.assert_array_equal(got.ai.a_lat, ai_driver_params(expressway, slippery).ai.a_lat)
+    audi = env.default_params(expressway, scenario="stage2").driver
+    assert float(jnp.mean(got.speed)) < 0.97 * float(jnp.mean(audi.speed))  # slower, as a car with less grip
+
 def test_stage_two_scenario_places_one_opponent_200m_ahead(expressway):
     env = Env.for_track(expressway, n_sims=1, n_egos=8, n_opponents=1)
     params = env.default_params(expressway, scenario="stage2")

@@ -106,3 +106,35 @@ def test_model_matches_published_figures():
     assert abs(fig["top_speed_kmh"] - PUBLISHED["top_speed_kmh"]) < 15
     assert abs(fig["braking_100_0_m"] - PUBLISHED["braking_100_0_m"]) < 5
     assert 1.2 < fig["peak_lateral_g"] < 1.7
+
+
+@settings(max_examples=60, deadline=None)
+@given(fz=st.floats(100.0, 20000.0), dfz=st.floats(-1e5, 1e5), more=st.floats(0.0, 1e5))
+def test_axle_grip_falls_with_load_transfer_and_never_exceeds_one_tyre_carrying_the_axle(fz, dfz, more):
+    # Before the cap at half the axle load, the outer tyre's load grew past the axle's: grip rose
+    # with the transfer (6976 N against 6192 N with none, at 4000 N and 3000 N transferred).
+    from gtsjax.vehicle.dynamics import axle_grip
+
+    fz, dfz = jnp.float32(fz), jnp.float32(dfz)
+    grip = float(axle_grip(fz, dfz, P))
+    even = float(axle_grip(fz, jnp.float32(0.0), P))
+    fz0 = P.mass * 9.81 / 4.0
+    one_tyre = P.mu * (1.0 + P.load_sens * (float(fz) - fz0) / fz0) * float(fz)  # inner tyre lifted
+    assert grip <= even * (1 + 1e-5)
+    assert grip >= min(one_tyre, even) * (1 - 1e-5) - 1e-3  # the cap's floor: one tyre takes the axle
+    # more transfer (same sign) never adds grip
+    further = float(axle_grip(fz, dfz + jnp.sign(dfz) * jnp.float32(more), P))
+    assert further <= grip * (1 + 1e-5) + 1e-3
+
+
+def test_a_spinning_car_keeps_its_tyre_forces():
+    # v_x r drives the lateral transfer; in a spin it is far beyond any tyre force, and before the
+    # cap both axles' grip fell to 1 N: the car lost every tyre force and could not stop spinning.
+    from gtsjax.vehicle.dynamics import forces
+
+    car = CarState(pos=jnp.zeros(2), yaw=jnp.float32(0.0), vx=jnp.float32(40.0), vy=jnp.float32(0.0),
+                   r=jnp.float32(5.0), steer=jnp.float32(0.0), ax=jnp.float32(0.0))
+    dvx, dvy, dr, _ = forces(car, jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0), P)
+    # Pure rotation: the axles slip in opposite directions (front -0.13 rad, rear +0.18 rad), so
+    # their forces make a yaw moment against the spin: near the axles' peak forces times the arms.
+    assert float(dr) < -5.0  # rad/s^2; -0.001 before the cap

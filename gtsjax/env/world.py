@@ -181,12 +181,14 @@ class Env:
     def default_params(self, track: Track, scenario: str = "stage1", vehicle=None,
                        reward: RewardParams | None = None, driver: DriverParams | None = None,
                        max_steps: int = 1000) -> EnvParams:
+        vehicle = audi_tt_cup() if vehicle is None else vehicle
         return EnvParams(
             track=track,
-            vehicle=audi_tt_cup() if vehicle is None else vehicle,
+            vehicle=vehicle,
             reward=RewardParams.racing() if reward is None else reward,
             scenario=make_scenario(self.n_opponents, scenario),
-            driver=default_driver_params(track) if driver is None else driver,
+            # the opponents drive this car too: their line, speed profile and tables are its own
+            driver=default_driver_params(track, vehicle) if driver is None else driver,
             max_steps=jnp.int32(max_steps),
         )
 

@@ -199,7 +199,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             "action_scale": list(cfg.learner_config().action_scale)}
     from gtsjax.opponents.scripted import default_driver_params
 
-    driver_params = default_driver_params(track)
+    driver_params = default_driver_params(track, cfg.vehicle())  # the opponents drive the learners' car
 
     def params_for(i):
         return stage_params(env, track, stages[i], driver_params, max_steps=cfg.episode_steps,

@@ -28,7 +28,7 @@ def window_for(ds: float, range_m: float = RANGE_M) -> int:
     """Half-width (in points) of the boundary window that covers the lidar range.
 
     A wall point 20 m away in a straight line can be further along the centre line on the inside
-    of a corner (inner wall radius / centre radius >= 0.88 for R >= 45 m, 6 m half-width), plus
+    of a corner (inner wall radius / centre radius >= 0.88 for R >= 50 m, 6 m half-width), plus
     up to one point of offset between the car and its nearest index: 20 / 0.88 + ds ~ 23 m + ds.
     """
     return int(math.ceil((range_m / 0.88) / float(ds))) + 1

@@ -61,10 +61,14 @@ def axle_grip(fz, dfz, p: VehicleParams):
 
     Each tyre has mu(Fz) = mu (1 + eps (Fz - Fz0)/Fz0); the sum over the two tyres of
     mu(Fz_i) Fz_i is lower for an uneven split when eps < 0, which is the grip cost of load transfer.
+    The transfer is capped at half the axle load: then the inner tyre lifts and the outer one
+    carries the whole axle (before the cap the outer tyre's load grew past the axle's, so grip
+    rose with more transfer, and in a spin, where v_x r is large, both axles fell to 1 N).
     """
     fz0 = p.mass * G / 4.0  # nominal tyre load
-    fl = jnp.maximum(0.5 * fz + dfz, 0.0)
-    fr = jnp.maximum(0.5 * fz - dfz, 0.0)
+    dfz = jnp.clip(dfz, -0.5 * fz, 0.5 * fz)
+    fl = 0.5 * fz + dfz
+    fr = 0.5 * fz - dfz
     mu_l = p.mu * (1.0 + p.load_sens * (fl - fz0) / fz0)
     mu_r = p.mu * (1.0 + p.load_sens * (fr - fz0) / fz0)
     return jnp.maximum(mu_l * fl + mu_r * fr, 1.0)
