@@ -35,3 +35,21 @@ def expressway():
     from gtsjax.track import get_track
 
     return get_track("expressway")
+
+
+def figure_eight_xy(n=600) -> np.ndarray:
+    """(n, 2) a lemniscate of Gerono, 600 m wide: one clean crossover at the origin. The phase
+    offset keeps the crossing off the sample points (a crossing exactly at a vertex is not a
+    proper one)."""
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False) + 0.0123
+    return np.stack([300.0 * np.sin(t), 150.0 * np.sin(2.0 * t)], axis=1)
+
+
+@pytest.fixture(scope="session")
+def figure_eight():
+    """The figure-eight as a track, 8 m wide (4 m each side), 2 m spacing."""
+    from gtsjax.track import make_track
+
+    xy = figure_eight_xy()
+    w = np.full(len(xy), 4.0)
+    return make_track(xy, w, w, spacing=2.0, name="eight", allow_crossing=True)

@@ -138,3 +138,45 @@ def test_wall_clearance_is_the_footprint_distance_to_each_wall_and_negative_exac
     _, _, _, _, hit = wall_contact(tr, car, idx, P)
     clear_ok = np.abs(clear) > 1e-4  # away from the exact touching pose
     np.testing.assert_array_equal(np.asarray(hit)[clear_ok], (clear < 0)[clear_ok])
+
+
+def _at_the_crossover(track, branches):
+    """Cars at the figure-eight's crossing point, car k heading along branch branches[k]: positions,
+    yaws, arc lengths and indices, (1, C) each."""
+    from gtsjax.track.io import segment_crossings
+
+    i, j, p = segment_crossings(np.asarray(track.xy))[0]
+    idx = np.array([{"i": i, "j": j}[b] for b in branches])
+    tan = np.asarray(track.tangent)[idx]
+    pos = np.repeat(np.asarray(p, np.float32)[None], len(idx), 0)
+    return pos[None], np.arctan2(tan[:, 1], tan[:, 0])[None], np.asarray(track.s)[idx][None], idx[None]
+
+
+def test_cars_on_two_branches_of_a_crossover_neither_touch_nor_see_each_other(figure_eight):
+    # Suzuka's bridge: two cars at the same point of the plane on different branches, over 100 m
+    # apart along the centre line, once collided, and the ego's lidar saw the car on the other level.
+    from gtsjax.contact import same_stretch
+    from gtsjax.env import Env
+    from gtsjax.sensors.observation import LIDAR
+    from gtsjax.sensors.lidar import RANGE_M
+
+    env = Env.for_track(figure_eight, n_sims=1, n_egos=1, n_opponents=1)
+    params = env.default_params(figure_eight, scenario="stage2")
+    step = jax.jit(env.step)
+    results = {}
+    for case, branches in (("crossover", "ij"), ("same branch", "ii")):
+        pos, yaw, s, idx = _at_the_crossover(figure_eight, branches)
+        if case == "same branch":  # the other car 3 m ahead on the ego's branch: they overlap
+            pos = pos + np.array([0.0, 3.0], np.float32)[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)
+            s = s + np.array([[0.0, 3.0]], np.float32)
+        state, _ = env.reset(jax.random.key(0), params)
+        car = CarState.at_rest(jnp.asarray(pos), jnp.asarray(yaw, jnp.float32), jnp.full((1, 2), 20.0))
+        state = state.replace(car=car, s=jnp.asarray(s, jnp.float32), idx=jnp.asarray(idx, jnp.int32))
+        assert bool(same_stretch(state.s, figure_eight.length)[0, 0, 1]) == (case == "same branch")
+        state, obs, *_ = step(jax.random.key(1), state, jnp.zeros((1, 2)), params)
+        results[case] = (float(state.rho_c[0, 0]), float(np.min(np.asarray(obs)[0, LIDAR])))
+    assert results["same branch"][0] == 1.0  # the control: cars on one branch do touch
+    assert results["crossover"][0] == 0.0
+    # The ego, on the centre line of the 8 m wide track, sees the walls 4 m away and nothing
+    # nearer; without the mask the car on the other branch read 3.54 m.
+    assert 3.8 < results["crossover"][1] <= RANGE_M

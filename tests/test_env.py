@@ -124,6 +124,20 @@ def test_the_opponents_drive_the_car_the_params_give_on_its_own_speed_profile(ex
     audi = env.default_params(expressway, scenario="stage2").driver
     assert float(jnp.mean(got.speed)) < 0.97 * float(jnp.mean(audi.speed))  # slower, as a car with less grip
 
+def test_a_scenario_whose_gaps_wrap_onto_another_car_is_refused_with_the_track_and_cars_named():
+    # Setting B's opponents start 200-1000 m ahead: on an 800 m lap car 4 once started on the ego.
+    from gtsjax.track import make_track
+
+    phi = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+    R = 800.0 / (2.0 * np.pi)
+    ring = make_track(R * np.stack([np.cos(phi), np.sin(phi)], 1), np.full(400, 5.0), np.full(400, 5.0),
+                      name="ring800")
+    env = Env.for_track(ring, n_sims=1, n_egos=1, n_opponents=5)
+    with pytest.raises(ValueError, match=r"scenario 'B' on track 'ring800' \(800 m\): cars 0 and 4 would start "
+                                         r"0\.\d m apart .* use a longer track"):
+        env.default_params(ring, scenario="B")
+    env.default_params(ring, scenario="A")  # 50-250 m: apart on this lap too
+
 def test_stage_two_scenario_places_one_opponent_200m_ahead(expressway):
     env = Env.for_track(expressway, n_sims=1, n_egos=8, n_opponents=1)
     params = env.default_params(expressway, scenario="stage2")

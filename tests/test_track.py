@@ -28,6 +28,7 @@ from gtsjax.track import (
     wrap_progress,
 )
 from gtsjax.track.io import segment_crossings
+from conftest import figure_eight_xy  # noqa: E402  (tests/ is on sys.path under pytest)
 
 
 def _shared_tracks() -> Path | None:
@@ -49,11 +50,7 @@ def _circle(radius=100.0, n=400, width=6.0, spacing=2.0) -> Track:
     return make_track(xy, w, w, spacing=spacing, name="circle")
 
 
-def _figure_eight(n=600) -> np.ndarray:
-    # A lemniscate of Gerono, 600 m wide: one clean crossover at the origin. The phase offset keeps
-    # the crossing off the sample points (a crossing exactly at a vertex is not a proper one).
-    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False) + 0.0123
-    return np.stack([300.0 * np.sin(t), 150.0 * np.sin(2.0 * t)], axis=1)
+_figure_eight = figure_eight_xy
 
 
 def _write_csv(path: Path, xy, w_right, w_left, header="# x_m,y_m,w_tr_right_m,w_tr_left_m"):
@@ -206,11 +203,8 @@ def _check_crossover_branches(track: Track):
     assert abs(np.dot(n_i, np.asarray(track.normal[j]))) < 0.99
 
 
-def test_project_keeps_branch_at_synthetic_figure_eight_crossover():
-    xy = _figure_eight()
-    w = np.full(len(xy), 4.0)
-    track = make_track(xy, w, w, spacing=2.0, name="eight", allow_crossing=True)
-    _check_crossover_branches(track)
+def test_project_keeps_branch_at_synthetic_figure_eight_crossover(figure_eight):
+    _check_crossover_branches(figure_eight)
 
 
 @pytest.mark.skipif(SHARED is None, reason="shared/tracks not available")

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gtsjax.track.geometry import Track, project_frame, project_frame_near
+from gtsjax.track.geometry import Track, project_frame, project_frame_near, wrap_progress
 from gtsjax.vehicle.dynamics import CarState
 from gtsjax.vehicle.params import VehicleParams
 
@@ -112,7 +112,20 @@ def _discs(pos, yaw, p: VehicleParams):
     return pos[..., None, :] + off[:, None] * fwd[..., None, :], rad
 
 
-def car_contact(car: CarState, active, p: VehicleParams):
+#: Cars further apart than this along the centre line are on different stretches of the track,
+#: which can meet in the plane only at a crossover (Suzuka's bridge): they neither touch
+#: (`car_contact`'s `same_stretch`) nor see each other (the env's lidar). Touching cars on one
+#: stretch are within a body length or two of each other; a car moves at most 12 m per 0.1 s step.
+SAME_STRETCH_M = 60.0
+
+
+def same_stretch(s, length):
+    """(..., C, C) bool: pairs of cars within SAME_STRETCH_M of each other along the centre line;
+    s (..., C) arc lengths, m; length: the lap, m."""
+    return jnp.abs(wrap_progress(s[..., :, None] - s[..., None, :], length)) < SAME_STRETCH_M
+
+
+def car_contact(car: CarState, active, p: VehicleParams, same=None):
     """Resolve contacts between the C cars of each group (cars of other groups never interact).
 
     Broad phase: if no two active cars of any group are closer than a body length plus a width,
@@ -121,7 +134,8 @@ def car_contact(car: CarState, active, p: VehicleParams):
     C (C - 1) / 2 unordered pairs are evaluated (1 pair for C = 2, 15 for C = 6).
 
     Args:
-      car: CarState with batch shape (G, C); active: (G, C) bool (inactive cars take no part).
+      car: CarState with batch shape (G, C); active: (G, C) bool (inactive cars take no part);
+      same: (G, C, C) bool or None, the pairs that may touch (`same_stretch`; None: every pair).
     Returns:
       (car, hit): corrected cars and a (G, C) bool flag.
     """
@@ -130,18 +144,21 @@ def car_contact(car: CarState, active, p: VehicleParams):
     dc = car.pos[:, :, None, :] - car.pos[:, None, :, :]
     reach = p.length + p.width
     pair_ok = active[:, :, None] & active[:, None, :] & ~jnp.eye(n_cars, dtype=bool)
+    if same is not None:
+        pair_ok = pair_ok & same
     near = jnp.any(pair_ok & (jnp.sum(dc * dc, -1) < reach * reach))
     no_hit = jnp.zeros(active.shape, bool)
-    return jax.lax.cond(near, lambda c: _narrow_phase(c, active, p, ii, jj), lambda c: (c, no_hit), car)
+    pair_may = active[:, ii] & active[:, jj] if same is None else pair_ok[:, ii, jj]
+    return jax.lax.cond(near, lambda c: _narrow_phase(c, pair_may, p, ii, jj), lambda c: (c, no_hit), car)
 
 
-def _narrow_phase(car: CarState, active, p: VehicleParams, ii, jj):
+def _narrow_phase(car: CarState, pair_may, p: VehicleParams, ii, jj):
     n_cars = car.pos.shape[-2]
     disc, rad = _discs(car.pos, car.yaw, p)  # (G, C, 3, 2)
     delta = disc[:, ii, :, None, :] - disc[:, jj, None, :, :]  # (G, P, 3, 3, 2), from j to i
     dist2 = jnp.sum(delta**2, -1)
     pen = jnp.maximum(2.0 * rad - jnp.sqrt(dist2 + 1e-12), 0.0)
-    pen = pen * (active[:, ii] & active[:, jj])[..., None, None]
+    pen = pen * pair_may[..., None, None]
     pen_pair = jnp.max(pen, axis=(-1, -2))  # (G, P)
     touching = pen_pair > 0
     # Pair normal: penetration-weighted mean of the disc normals (from j towards i).

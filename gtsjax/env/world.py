@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from gtsjax.contact import car_contact, footprint_corners, wall_clearance, wall_contact
+from gtsjax.contact import car_contact, footprint_corners, same_stretch, wall_clearance, wall_contact
 from gtsjax.env.rewards import RewardParams, overtaking_reward, reward_wall_flag
 from gtsjax.opponents.ai import ai_driver, line_heading
 from gtsjax.opponents.scripted import DriverParams, default_driver_params
@@ -72,6 +72,26 @@ def make_scenario(n_opponents_max: int, kind: str = "stage1") -> ScenarioParams:
     return ScenarioParams(n_active=jnp.int32(n), gaps=gaps, ego_speed=jnp.array([0.0, 20.0], f),
                           ego_lateral=f(0.8), pace=jnp.array([1.0, 1.0], f),
                           opp_lateral=jnp.array([0.0, 0.0], f))
+
+
+def _check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
+    """ValueError when two cars of a scenario would start on top of each other: the gaps wrap
+    around a lap shorter than they reach (on an 800 m lap, B's 800 m gap puts car 4 on the ego)."""
+    try:
+        n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
+    except jax.errors.ConcretizationTypeError:  # built under a trace: nothing to check yet
+        return
+    if n == 0:
+        return
+    starts = np.concatenate([[0.0], np.asarray(sc.gaps[:n], np.float64)])
+    apart = np.abs((starts[:, None] - starts[None, :] + 0.5 * length) % length - 0.5 * length)
+    np.fill_diagonal(apart, np.inf)
+    if apart.min() < body:
+        a, b = np.unravel_index(np.argmin(apart), apart.shape)
+        raise ValueError(f"scenario {kind!r} on track {track.name!r} ({length:.0f} m): cars {min(a, b)} and "
+                         f"{max(a, b)} would start {apart.min():.1f} m apart (the gaps "
+                         f"{', '.join(f'{g:.0f}' for g in starts[1:])} m wrap around the lap); "
+                         f"expected starts at least {body:.1f} m apart: use a longer track")
 
 
 @struct.dataclass
@@ -182,11 +202,13 @@ class Env:
                        reward: RewardParams | None = None, driver: DriverParams | None = None,
                        max_steps: int = 1000) -> EnvParams:
         vehicle = audi_tt_cup() if vehicle is None else vehicle
+        sc = make_scenario(self.n_opponents, scenario)
+        _check_starts_apart(sc, track, vehicle, scenario)
         return EnvParams(
             track=track,
             vehicle=vehicle,
             reward=RewardParams.racing() if reward is None else reward,
-            scenario=make_scenario(self.n_opponents, scenario),
+            scenario=sc,
             # the opponents drive this car too: their line, speed profile and tables are its own
             driver=default_driver_params(track, vehicle) if driver is None else driver,
             max_steps=jnp.int32(max_steps),
@@ -306,6 +328,9 @@ class Env:
         dt = DT / self.substeps
         window = self.wall_search  # static: a Python int, resolved before tracing the substeps
         active = state.active
+        # Pairs on one stretch of the track (not two branches of a crossover), from the step's
+        # start: cars move at most ~12 m per step, far inside SAME_STRETCH_M.
+        same = same_stretch(state.s, tr.length) if C > 1 else None
 
         def sub(_, carry):
             """One physics substep for all cars (G, C): car model, wall contact, car contact."""
@@ -314,7 +339,7 @@ class Env:
             new, idx, _, _, hit_w = wall_contact(tr, new, idx, vp, window=window)
             hit_w = hit_w & active
             if C > 1:
-                new, hit_c = car_contact(new, active, vp)  # parked cars take no part
+                new, hit_c = car_contact(new, active, vp, same)  # parked cars take no part
             else:
                 hit_c = jnp.zeros_like(hit_w)
             return new, idx, wall_n + hit_w, car_n + hit_c
@@ -405,7 +430,8 @@ class Env:
         theta = jnp.arctan2(jnp.sin(theta), jnp.cos(theta))
         if self.n_cars > 1:
             others = footprint_corners(state.car.pos[:, 1:], state.car.yaw[:, 1:], vp)
-            omask = state.active[:, 1:]
+            # Not the cars on another branch of a crossover: they pass over or under the ego.
+            omask = state.active[:, 1:] & same_stretch(state.s, tr.length)[:, 0, 1:]
         else:
             others = jnp.zeros((G, 0, 4, 2))
             omask = jnp.zeros((G, 0), bool)
