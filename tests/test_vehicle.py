@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -138,3 +139,20 @@ def test_a_spinning_car_keeps_its_tyre_forces():
     # Pure rotation: the axles slip in opposite directions (front -0.13 rad, rear +0.18 rad), so
     # their forces make a yaw moment against the spin: near the axles' peak forces times the arms.
     assert float(dr) < -5.0  # rad/s^2; -0.001 before the cap
+
+
+@settings(max_examples=60, deadline=None)
+@given(fz_f=st.floats(100.0, 12000.0), fz_r=st.floats(100.0, 12000.0), total=st.floats(-4e4, 4e4))
+def test_the_roll_moment_is_reacted_by_both_axles_until_both_inner_tyres_lift(fz_f, fz_r, total):
+    # A lifted axle takes no more transfer; the roll moment m a_y h still has to be reacted, so
+    # the rest goes to the other axle (the rear lifting alone under trail braking once took it off
+    # the car: the AI spun at Spa at its default pace).
+    from gtsjax.vehicle.dynamics import lateral_transfer
+
+    f, r = (float(x) for x in lateral_transfer(jnp.float32(fz_f), jnp.float32(fz_r), jnp.float32(total), P))
+    assert abs(f) <= 0.5 * fz_f * (1 + 1e-6) and abs(r) <= 0.5 * fz_r * (1 + 1e-6)
+    assert f * total >= 0 and r * total >= 0  # both towards the outside of the turn
+    reacted = min(abs(total), 0.5 * (fz_f + fz_r))
+    assert abs(f + r) == pytest.approx(reacted, rel=1e-5, abs=1e-2)
+    if abs((1 - float(P.roll_front)) * total) <= 0.5 * fz_r and abs(float(P.roll_front) * total) <= 0.5 * fz_f:
+        assert f == float(jnp.float32(P.roll_front) * jnp.float32(total))  # nothing capped: the split as given

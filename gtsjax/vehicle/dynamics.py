@@ -63,7 +63,8 @@ def axle_grip(fz, dfz, p: VehicleParams):
     mu(Fz_i) Fz_i is lower for an uneven split when eps < 0, which is the grip cost of load transfer.
     The transfer is capped at half the axle load: then the inner tyre lifts and the outer one
     carries the whole axle (before the cap the outer tyre's load grew past the axle's, so grip
-    rose with more transfer, and in a spin, where v_x r is large, both axles fell to 1 N).
+    rose with more transfer, and in a spin, where v_x r is large, both axles fell to 1 N);
+    `lateral_transfer` moves what a lifted axle cannot take to the other one.
     """
     fz0 = p.mass * G / 4.0  # nominal tyre load
     dfz = jnp.clip(dfz, -0.5 * fz, 0.5 * fz)
@@ -72,6 +73,22 @@ def axle_grip(fz, dfz, p: VehicleParams):
     mu_l = p.mu * (1.0 + p.load_sens * (fl - fz0) / fz0)
     mu_r = p.mu * (1.0 + p.load_sens * (fr - fz0) / fz0)
     return jnp.maximum(mu_l * fl + mu_r * fr, 1.0)
+
+
+def lateral_transfer(fz_f, fz_r, total, p: VehicleParams):
+    """(dfz_f, dfz_r): the lateral load transfer `total` = m a_y h / track width (N) split between
+    the axles, `roll_front` to the front, each at most half its axle's load (its inner tyre
+    lifted). What a lifted axle cannot take moves to the other, since the roll moment m a_y h must
+    be reacted by the two together; only with both inner tyres lifted is less reacted (the car
+    would roll over). Before session 29 neither was capped (`axle_grip`)."""
+    # Written so that with nothing capped the split is exactly roll_front * total and the rest.
+    cap_f, cap_r = 0.5 * fz_f, 0.5 * fz_r
+    want_r = (1 - p.roll_front) * total
+    dfz_r = jnp.clip(want_r, -cap_r, cap_r)
+    want_f = p.roll_front * total + (want_r - dfz_r)
+    dfz_f = jnp.clip(want_f, -cap_f, cap_f)
+    dfz_r = jnp.clip(dfz_r + (want_f - dfz_f), -cap_r, cap_r)  # what the front could not take either
+    return dfz_f, dfz_r
 
 
 def pacejka(alpha, d, fz, p: VehicleParams):
@@ -95,9 +112,9 @@ def forces(car: CarState, steer, throttle, brake, p: VehicleParams):
     fz_f = jnp.maximum(p.mass * G * p.lr / L - long_transfer + p.aero_front * downforce, 100.0)
     fz_r = jnp.maximum(p.mass * G * p.lf / L + long_transfer + (1 - p.aero_front) * downforce, 100.0)
     ay = vx * car.r
-    lat_transfer = p.mass * ay * p.h_cg / p.track_width
-    d_f = axle_grip(fz_f, p.roll_front * lat_transfer, p)
-    d_r = axle_grip(fz_r, (1 - p.roll_front) * lat_transfer, p)
+    dfz_f, dfz_r = lateral_transfer(fz_f, fz_r, p.mass * ay * p.h_cg / p.track_width, p)
+    d_f = axle_grip(fz_f, dfz_f, p)
+    d_r = axle_grip(fz_r, dfz_r, p)
 
     # Longitudinal: power limit P*eta/v, capped by the launch traction cap; brakes fade to zero
     # near standstill so that braking stops the car and never pushes it backwards.
