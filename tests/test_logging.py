@@ -401,14 +401,14 @@ def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
     log = read_log(out, strict=True)
     ident = log.run["ego_driver"]
     assert ident["kind"] == "policy" and ident["algo"] == "sac" and ident["step"] == 7
-    assert len(ident["sha256"]) == 64
+    assert len(ident["policy_sha256"]) == 64
+    assert "sha256" not in ident  # the whole directory's digest (the checkpoint too) is no longer read
     # recorded with the car it was trained with, and the log says so
     assert abs(float(log.metadata["gtsjax.vehicle"]["wall_friction"]) - 0.6) < 1e-6
     assert log.run["env"]["substeps"] == 4  # ... and with its physics substeps
     again = resimulate(log)
     np.testing.assert_array_equal(again[0]["cars"]["x"], log.episodes[0].cars["x"])
     np.testing.assert_array_equal(again[0]["ego"]["action_steer"], log.episodes[0].ego["action_steer"])
-    assert len(ident["policy_sha256"]) == 64
     (run / "metrics.csv").write_text("step\n1\n")  # training appends to its run: the policy is the same
     resimulate(log)
     # Retrained (the policy file rewritten): a replay of this log would drive another policy. It
@@ -420,6 +420,7 @@ def test_record_a_trained_policy_dir_and_resimulate(tmp_path):
         resimulate(log)
     # A log from before the policy file's digest holds the directory's only: changed, it warns.
     del log.metadata["gtsjax.run"]["ego_driver"]["policy_sha256"]
+    log.metadata["gtsjax.run"]["ego_driver"]["sha256"] = "0" * 64
     with pytest.warns(UserWarning, match="the directory changed since the log was recorded"):
         resimulate(log)
 
@@ -442,3 +443,48 @@ def test_resimulate_imports_only_gtsjax_drivers_a_log_names(recorded, tmp_path, 
         with pytest.raises(LogReadError, match=r"is 'evil_mod:f'; expected one of gtsjax's own functions"):
             resimulate(log)
         assert not (tmp_path / "RAN").exists(), field
+
+
+
+def test_a_log_records_its_physics_version_and_a_replay_of_another_one_warns(recorded):
+    # Session 29 changed the car model (the load-transfer cap) and contact (crossovers): a log
+    # recorded before replays with other physics, which nothing said.
+    import warnings
+
+    from gtsjax.env.world import PHYSICS_VERSION
+    from gtsjax.logging import resimulate
+
+    log = read_log(recorded[0], strict=True)
+    assert log.run["physics_version"] == PHYSICS_VERSION == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        resimulate(log)  # the same version: no warning
+    for older in (1, None):
+        log = read_log(recorded[0], strict=True)
+        if older is None:
+            del log.metadata["gtsjax.run"]["physics_version"]  # logs before the field: version 1
+        else:
+            log.metadata["gtsjax.run"]["physics_version"] = older
+        with pytest.warns(UserWarning, match=r"recorded with physics version 1, this gtsjax simulates version 2"):
+            resimulate(log)
+
+
+def test_the_recorder_gives_the_opponents_the_recorded_cars_line_and_refuses_a_scenario_the_lap_cannot_hold(expressway):
+    # build_world once built the AI's params for the Audi whatever car it recorded; and a scenario
+    # whose cars would start on each other came out as a traceback.
+    import jax.numpy as jnp
+
+    from gtsjax.cli import UserError
+    from gtsjax.logging.record import build_world
+    from gtsjax.opponents.ai import ai_driver_params
+    from gtsjax.track import make_track
+    from gtsjax.vehicle import audi_tt_cup
+
+    slippery = audi_tt_cup().replace(mu=jnp.float32(1.2))
+    _, params, _, _ = build_world(expressway, "stage2", 10, vehicle=slippery)
+    np.testing.assert_array_equal(params.driver.speed, ai_driver_params(expressway, slippery).speed)
+    phi = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+    ring = make_track(800.0 / (2 * np.pi) * np.stack([np.cos(phi), np.sin(phi)], 1), np.full(400, 5.0),
+                      np.full(400, 5.0), name="ring800")
+    with pytest.raises(UserError, match=r"--scenario B: scenario 'B' on track 'ring800' .* use a longer track"):
+        build_world(ring, "B", 10)

@@ -4,7 +4,7 @@ Walls are offset curves of the centre line (d = +w_left, d = -w_right), so wall 
 in track coordinates: the footprint's lateral extent along the normal at the CoG's foot point
 (`footprint_extent`) is compared with the widths there. The corners' own foot points are not
 projected: on a bend of radius R a corner 2.1 m ahead sits about 2.1^2 / (2 R) further out than
-that (~4 cm at R = 55 m, ~10 cm at R = 20 m), so contact on the outside of tight bends is found that
+that (~4 cm at R = 55 m, ~11 cm at R = 20 m), so contact on the outside of tight bends is found that
 much late.
 This cannot tunnel (a car beyond a wall at any speed is pushed back), unlike a segment-crossing
 test. Cars are three discs each (radius = half the body width, centres spaced along the body so

@@ -74,13 +74,16 @@ def make_scenario(n_opponents_max: int, kind: str = "stage1") -> ScenarioParams:
                           opp_lateral=jnp.array([0.0, 0.0], f))
 
 
+#: Bumped whenever a change to the car model, contact or sensors changes trajectories, so that a
+#: recording can say which physics it ran (`gtsjax.run` `physics_version`). 1: up to session 28;
+#: 2: session 29's lateral load-transfer cap and the crossover mask of contact and lidar.
+PHYSICS_VERSION = 2
+
+
 def _check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
     """ValueError when two cars of a scenario would start on top of each other: the gaps wrap
     around a lap shorter than they reach (on an 800 m lap, B's 800 m gap puts car 4 on the ego)."""
-    try:
-        n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
-    except jax.errors.ConcretizationTypeError:  # built under a trace: nothing to check yet
-        return
+    n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
     if n == 0:
         return
     starts = np.concatenate([[0.0], np.asarray(sc.gaps[:n], np.float64)])
@@ -200,10 +203,13 @@ class Env:
 
     def default_params(self, track: Track, scenario: str = "stage1", vehicle=None,
                        reward: RewardParams | None = None, driver: DriverParams | None = None,
-                       max_steps: int = 1000) -> EnvParams:
+                       max_steps: int = 1000, check_starts: bool = True) -> EnvParams:
+        """`check_starts`: refuse a scenario whose cars would start on top of each other
+        (`_check_starts_apart`); off only to rebuild the params of a recording made before the check."""
         vehicle = audi_tt_cup() if vehicle is None else vehicle
         sc = make_scenario(self.n_opponents, scenario)
-        _check_starts_apart(sc, track, vehicle, scenario)
+        if check_starts:
+            _check_starts_apart(sc, track, vehicle, scenario)
         return EnvParams(
             track=track,
             vehicle=vehicle,

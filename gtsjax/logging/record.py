@@ -11,7 +11,7 @@ Ego drivers (`--driver`):
   DIR     a trained policy, loaded by `gtsjax.rl.policy.load_policy(DIR)` as
           `(policy_apply, pparams, meta)` with `policy_apply(pparams, obs (G, 96)) -> (G, 2)` env
           actions (deterministic). The identity in the log is the policy's metadata + the
-          directory's path and SHA-256 + the SHA-256 of its policy file, which a replay checks.
+          directory's path + the SHA-256 of its policy file, which a replay checks.
 
 Randomness: key = PRNGKey(seed); k_reset, k_run = split(key). Episode e resets with
 fold_in(k_reset, e); its step t (1-based) uses fold_in(fold_in(k_run, e), t), split into the
@@ -73,14 +73,19 @@ LOG_FUNCTIONS = frozenset({
 })
 
 
-def _import(ref, field: str = "driver"):
+def _import(ref, field: str | None = None):
     """The function that `ref` ('module:function', one of LOG_FUNCTIONS) names; LogReadError naming
-    the metadata field otherwise, before anything is imported."""
+    the log's metadata field (`field`; None: a driver given to the recorder) otherwise, before
+    anything is imported."""
     if not isinstance(ref, str) or ref not in LOG_FUNCTIONS:
-        raise io_.LogReadError(f"gtsjax.run {field} is {ref!r}; expected one of gtsjax's own functions: "
+        where = f"gtsjax.run {field}" if field else "the driver"
+        raise io_.LogReadError(f"{where} is {ref!r}; expected one of gtsjax's own functions: "
                                + ", ".join(sorted(LOG_FUNCTIONS)))
     mod, name = ref.split(":")
     return getattr(importlib.import_module(mod), name)
+
+
+_TAKE_VEHICLE = frozenset({"gtsjax.opponents.ai:ai_driver_params", "gtsjax.opponents.scripted:default_driver_params"})
 
 
 def opponent_driver_ref() -> str:
@@ -122,10 +127,16 @@ def _dir_digest(d: Path) -> str:
     return h.hexdigest()
 
 
-def resolve_ego(spec: str, dir_digest: bool = True) -> tuple[Callable, dict]:
+def _file_digest(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def resolve_ego(spec: str, dir_digest: bool = False) -> tuple[Callable, dict]:
     """(ego(key, state, obs, params) -> (G, 2), identity dict) for a --driver value; `dir_digest`:
-    whether a policy's identity includes the SHA-256 of its whole directory (a replay needs it only
-    for logs older than the policy file's own digest)."""
+    whether a policy's identity includes the SHA-256 of its whole directory (what logs before
+    session 29 hold; a replay of one needs it, a recording no longer: it read every file of the
+    run, the ~0.8 GB checkpoint too)."""
     if spec == "random":
         return random_driver, {"kind": "random", "function": "gtsjax.logging.record:random_driver"}
     if spec == "ai":
@@ -138,16 +149,26 @@ def resolve_ego(spec: str, dir_digest: bool = True) -> tuple[Callable, dict]:
         raise _user_error(f"--driver {spec}: a trained policy is a directory, not a file")
     from gtsjax.rl.policy import POLICY_FILE, load_policy
 
-    apply, pparams, pmeta = load_policy(d)
+    # The digest of the file as loaded: training replaces it atomically at every save, so hash
+    # before and after the load and load again if a save came in between.
+    path = d / POLICY_FILE
+    for _ in range(5):
+        before = _file_digest(path) if path.is_file() else None  # none: load_policy says so
+        apply, pparams, pmeta = load_policy(d)
+        digest = _file_digest(path)
+        if digest == before:
+            break
+    else:
+        raise _user_error(f"--driver {spec}: {POLICY_FILE} changed during every one of 5 loads (a training run "
+                          f"saving into it?); record from a copy of the run")
 
     def pol(key, obs):
         return apply(pparams, obs)
 
     ident = {k: v for k, v in dict(pmeta).items() if _jsonable(v)}
-    # sha256: the whole directory (what older logs hold); policy_sha256: the one file the policy
-    # loads from, which a replay checks (training rewrites it at every save).
-    ident.update({"kind": "policy", "path": str(d.resolve()),
-                  "policy_sha256": hashlib.sha256((d / POLICY_FILE).read_bytes()).hexdigest()})
+    # policy_sha256: the one file the policy loads from, which a replay checks (training rewrites
+    # it at every save); sha256: the whole directory, what logs before session 29 hold instead.
+    ident.update({"kind": "policy", "path": str(d.resolve()), "policy_sha256": digest})
     if dir_digest:
         ident["sha256"] = _dir_digest(d)
 
@@ -178,7 +199,7 @@ def _check_same_policy(recorded: dict, now: dict, where: str) -> None:
     elif recorded.get("sha256") != now["sha256"]:
         warnings.warn(f"{where}: the directory changed since the log was recorded, and the log (older than "
                       f"the policy file's digest) cannot tell whether its policy did: the replay may differ",
-                      stacklevel=3)
+                      stacklevel=4)
 
 
 def _ego_from_identity(ident: dict, policy_dir=None) -> Callable:
@@ -209,9 +230,14 @@ def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
     env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=SCENARIO_OPPONENTS[scenario],
                         driver=_import(opp_ref), substeps=substeps)
     dp_ref = driver_params_ref(opp_ref) if dp_ref == "auto" else dp_ref
-    dp = _import(dp_ref)(track) if dp_ref else None
+    # the opponents drive the recorded car: its own line, profile and tables where the function
+    # takes a car (the centre line's does not)
+    dp = (_import(dp_ref)(track, vehicle) if dp_ref in _TAKE_VEHICLE else _import(dp_ref)(track)) if dp_ref else None
     # max_steps = steps + 1: the recorded window never contains the env's auto-reset.
-    params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle)
+    try:
+        params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle)
+    except ValueError as e:  # a scenario this track cannot hold: one line, not a traceback
+        raise _user_error(f"--scenario {scenario}: {e}") from None
     return env, params, opp_ref, dp_ref
 
 
@@ -338,11 +364,12 @@ def track_from_meta(meta: dict):
 def build_metadata(cfg: RecordConfig, env, params, ego_ident: dict, opp_ref: str, dp_ref,
                    start_ns: int) -> dict:
     import gtsjax
+    from gtsjax.env.world import PHYSICS_VERSION
 
     no_track = params.replace(track=None)
     run = {
         "format": io_.FORMAT, "gtsjax_version": gtsjax.__version__, "jax_version": jax.__version__,
-        "created_ns": start_ns, "seed": cfg.seed, "scenario": cfg.scenario, "track": params.track.name,
+        "physics_version": PHYSICS_VERSION, "created_ns": start_ns, "seed": cfg.seed, "scenario": cfg.scenario, "track": params.track.name,
         "episodes": cfg.episodes, "steps": cfg.steps, "dt": 0.1, "chunk": cfg.chunk,
         "n_cars": env.n_cars, "ego_driver": ego_ident, "opponent_driver": opp_ref,
         "driver_params": dp_ref or "gtsjax.opponents.scripted:default_driver_params",
@@ -377,7 +404,8 @@ def params_from_meta(meta: dict, env, track):
     structure comes from the code named in the log (driver_params); every value from the file."""
     run = meta["gtsjax.run"]
     dp = _import(run.get("driver_params"), "driver_params")(track)
-    template = env.default_params(track, run["scenario"], driver=dp)
+    # the start check off: the log holds how its cars did start, even from before the check
+    template = env.default_params(track, run["scenario"], driver=dp, check_starts=False)
     no_track = template.replace(track=None)
     flat, treedef = jax.tree_util.tree_flatten_with_path(no_track)
     stored = meta["gtsjax.params"]
@@ -472,11 +500,17 @@ def resimulate(log, policy_dir=None) -> list[dict]:
     """Re-run every episode of a log from its metadata alone. Returns per episode the same
     (cars, ego, lidar) arrays the log holds, freshly simulated."""
     from gtsjax.env import Env
+    from gtsjax.env.world import PHYSICS_VERSION
 
     meta = log.metadata
     run = meta["gtsjax.run"]
     if run.get("format") != io_.FORMAT:
         raise io_.LogReadError(f"{log.path}: unsupported log format {run.get('format')!r}")
+    recorded = run.get("physics_version", 1)  # the field is from session 29, physics version 2
+    if recorded != PHYSICS_VERSION:
+        warnings.warn(f"{log.path}: recorded with physics version {recorded}, this gtsjax simulates version "
+                      f"{PHYSICS_VERSION} (gtsjax.env.world.PHYSICS_VERSION): the replay may differ from the "
+                      f"recording where the physics changed", stacklevel=2)
     track = track_from_meta(meta["gtsjax.track"])
     envc = run["env"]
     # Logs written before wall_window existed: None, so the Env derives the window from the
