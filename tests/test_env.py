@@ -253,3 +253,12 @@ def test_jittering_over_the_line_never_records_a_short_lap(stadium):
         assert not np.isfinite(float(info["lap_time"][0]))
     assert bool(state.crossed[0, 0])
     assert not np.isfinite(float(state.best_lap[0, 0]))
+
+
+def test_params_built_under_a_trace_skip_the_start_check_and_keep_their_structure(expressway):
+    # The trainer builds its state's shapes with jax.eval_shape, which traces default_params: the
+    # start check must not turn a tracer into a number there (it once failed every resume).
+    env = Env.for_track(expressway, n_sims=1, n_egos=1, n_opponents=1)
+    driver = env.default_params(expressway, scenario="stage2").driver
+    shapes = jax.eval_shape(lambda: env.default_params(expressway, scenario="stage2", driver=driver))
+    assert shapes.scenario.gaps.shape == (1,) and shapes.max_steps.dtype == jnp.int32

@@ -83,10 +83,14 @@ PHYSICS_VERSION = 2
 def _check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
     """ValueError when two cars of a scenario would start on top of each other: the gaps wrap
     around a lap shorter than they reach (on an 800 m lap, B's 800 m gap puts car 4 on the ego)."""
-    n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
+    try:
+        n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
+        starts = np.concatenate([[0.0], np.asarray(sc.gaps[:n], np.float64)])
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError,
+            jax.errors.TracerIntegerConversionError):
+        return  # built under a trace (the trainer's `eval_shape` of its state): checked when built for real
     if n == 0:
         return
-    starts = np.concatenate([[0.0], np.asarray(sc.gaps[:n], np.float64)])
     apart = np.abs((starts[:, None] - starts[None, :] + 0.5 * length) % length - 0.5 * length)
     np.fill_diagonal(apart, np.inf)
     if apart.min() < body:
