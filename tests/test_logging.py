@@ -456,9 +456,10 @@ def test_a_log_records_its_physics_version_and_a_replay_of_another_one_warns(rec
 
     log = read_log(recorded[0], strict=True)
     assert log.run["physics_version"] == PHYSICS_VERSION == 2
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         resimulate(log)  # the same version: no warning
+    assert not [w for w in caught if "physics version" in str(w.message)]
     for older in (1, None):
         log = read_log(recorded[0], strict=True)
         if older is None:

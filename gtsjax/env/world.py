@@ -80,7 +80,7 @@ def make_scenario(n_opponents_max: int, kind: str = "stage1") -> ScenarioParams:
 PHYSICS_VERSION = 2
 
 
-def _check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
+def check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
     """ValueError when two cars of a scenario would start on top of each other: the gaps wrap
     around a lap shorter than they reach (on an 800 m lap, B's 800 m gap puts car 4 on the ego)."""
     try:
@@ -209,11 +209,11 @@ class Env:
                        reward: RewardParams | None = None, driver: DriverParams | None = None,
                        max_steps: int = 1000, check_starts: bool = True) -> EnvParams:
         """`check_starts`: refuse a scenario whose cars would start on top of each other
-        (`_check_starts_apart`); off only to rebuild the params of a recording made before the check."""
+        (`check_starts_apart`); off where the caller has checked, or to rebuild a recording's params."""
         vehicle = audi_tt_cup() if vehicle is None else vehicle
         sc = make_scenario(self.n_opponents, scenario)
         if check_starts:
-            _check_starts_apart(sc, track, vehicle, scenario)
+            check_starts_apart(sc, track, vehicle, scenario)
         return EnvParams(
             track=track,
             vehicle=vehicle,

@@ -230,14 +230,24 @@ def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
     env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=SCENARIO_OPPONENTS[scenario],
                         driver=_import(opp_ref), substeps=substeps)
     dp_ref = driver_params_ref(opp_ref) if dp_ref == "auto" else dp_ref
+    from gtsjax.env.world import check_starts_apart, make_scenario
+    from gtsjax.vehicle import audi_tt_cup
+
+    try:  # a scenario this track cannot hold: one line, not a traceback
+        check_starts_apart(make_scenario(env.n_opponents, scenario), track,
+                            audi_tt_cup() if vehicle is None else vehicle, scenario)
+    except ValueError as e:
+        raise _user_error(f"--scenario {scenario}: {e}") from None
     # the opponents drive the recorded car: its own line, profile and tables where the function
     # takes a car (the centre line's does not)
-    dp = (_import(dp_ref)(track, vehicle) if dp_ref in _TAKE_VEHICLE else _import(dp_ref)(track)) if dp_ref else None
+    if dp_ref:
+        dp_fn = _import(dp_ref, "driver_params")
+        dp = dp_fn(track, vehicle) if dp_ref in _TAKE_VEHICLE else dp_fn(track)
+    else:
+        dp = None
     # max_steps = steps + 1: the recorded window never contains the env's auto-reset.
-    try:
-        params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle)
-    except ValueError as e:  # a scenario this track cannot hold: one line, not a traceback
-        raise _user_error(f"--scenario {scenario}: {e}") from None
+    params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle,
+                                check_starts=False)  # checked above
     return env, params, opp_ref, dp_ref
 
 
@@ -506,7 +516,9 @@ def resimulate(log, policy_dir=None) -> list[dict]:
     run = meta["gtsjax.run"]
     if run.get("format") != io_.FORMAT:
         raise io_.LogReadError(f"{log.path}: unsupported log format {run.get('format')!r}")
-    recorded = run.get("physics_version", 1)  # the field is from session 29, physics version 2
+    # Absent: recorded before 40f4b5d, taken as version 1 (the few logs of 9ae83c1 and 6b938d2 ran
+    # some or all of version 2 and warn all the same).
+    recorded = run.get("physics_version", 1)
     if recorded != PHYSICS_VERSION:
         warnings.warn(f"{log.path}: recorded with physics version {recorded}, this gtsjax simulates version "
                       f"{PHYSICS_VERSION} (gtsjax.env.world.PHYSICS_VERSION): the replay may differ from the "
