@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from gtsjax.contact import car_contact, footprint_corners, same_stretch, wall_clearance, wall_contact
+from gtsjax.contact import SAME_STRETCH_M, car_contact, footprint_corners, same_stretch, wall_clearance, wall_contact
 from gtsjax.env.rewards import RewardParams, overtaking_reward, reward_wall_flag
 from gtsjax.opponents.ai import ai_driver, line_heading
 from gtsjax.opponents.scripted import DriverParams, default_driver_params
@@ -441,7 +441,8 @@ class Env:
         if self.n_cars > 1:
             others = footprint_corners(state.car.pos[:, 1:], state.car.yaw[:, 1:], vp)
             # Not the cars on another branch of a crossover: they pass over or under the ego.
-            omask = state.active[:, 1:] & same_stretch(state.s, tr.length)[:, 0, 1:]
+            omask = state.active[:, 1:] & (jnp.abs(wrap_progress(state.s[:, 1:] - state.s[:, :1], tr.length))
+                                           < SAME_STRETCH_M)  # the ego's row of `same_stretch` only
         else:
             others = jnp.zeros((G, 0, 4, 2))
             omask = jnp.zeros((G, 0), bool)
