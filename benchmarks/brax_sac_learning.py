@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     track = get_track("expressway")
     reward = stage1_only(cfg).reward  # the reward `gtsjax train --preset cpu` trains with
     env = BraxEnv(track=track, reward=reward, vehicle=cfg.vehicle(), substeps=cfg.substeps)
-    ref = reference_laps(track, cfg.substeps)
+    ref = reference_laps(track, cfg.substeps, cfg.vehicle())
     ai = ref["ai_lap_time_s"]
 
     t0 = time.perf_counter()

@@ -155,21 +155,17 @@ def _refuse_repeats(roots, plot=None, table="fig45", pairing=False):
     plot of differences and the pairing table need two folders (checked before any table prints)."""
     if (root := repeated(roots)) is not None:
         raise SystemExit(f"summarise.py: {root} given twice (expected one folder per seed)")
-    if plot is not None and len(roots) < 2:
-        raise SystemExit(f"summarise.py {table}: --plot {plot}: the differences need at least two sweep folders")
-    if pairing and len(roots) < 2:
-        raise SystemExit(f"summarise.py {table}: --pairing: the pooled pairs need at least two sweep folders")
+    for asked, flag, what in ((plot is not None, f"--plot {plot}", "the differences"),
+                              (pairing, "--pairing", "the pooled pairs")):
+        if asked and len(roots) < 2:
+            raise SystemExit(f"summarise.py {table}: {flag}: {what} need at least two sweep folders")
 
 
-def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None,
-          pairing: bool = False):
-    """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
-    with several folders also the medians over all their runs pooled (10 per seed) and, for each
-    agent against the one before it, the differences of those medians per seed and pooled, with
-    a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
-    (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`);
-    `pairing`: also how much run i of the two agents share (`pairing_correlation`)."""
-    _refuse_repeats(roots, plot, pairing=pairing)
+def _fig45_data(roots, plot=None, pairing=False):
+    """The A/B evaluations of the sweep folders: (per-sweep rows, {(agent, setting): {folder: runs}},
+    the agents in order, in_both(a, b, setting) -> the folders holding both). Refuses --plot and
+    --pairing when no agent and the one before it ran in two folders (fig3 calls it before its
+    own table prints, so that nothing is printed before the refusal)."""
     by_seed, rows = {}, []  # (agent, setting) -> {sweep folder: runs}; the per-sweep rows
     for root in roots:
         for f in sorted(root.glob("*.[AB].json")):  # run.A.json / run.B.json, not configs or summaries
@@ -181,9 +177,21 @@ def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: P
     in_both = lambda a, b, sc: [r for r in roots if r in by_seed.get((a, sc), {}) and r in by_seed.get((b, sc), {})]
     if (plot is not None or pairing) and not any(
             len(in_both(a, b, sc)) >= 2 for b, a in zip(agents, agents[1:]) for sc in ("A", "B")):
-        # (checked before any table prints)
         raise SystemExit(f"summarise.py: {'--plot ' + str(plot) if plot is not None else '--pairing'}: no agent and "
                          "the one before it (agent2 and agent1, ...) ran in two of the sweeps, nothing to compare")
+    return rows, by_seed, agents, in_both
+
+
+def fig45(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Path | None = None,
+          pairing: bool = False):
+    """One row per agent and setting of each sweep folder (runs/fig45, runs/fig45_seed1, ...);
+    with several folders also the medians over all their runs pooled (10 per seed) and, for each
+    agent against the one before it, the differences of those medians per seed and pooled, with
+    a 95 % interval over seeds and runs (`paired_differences`) and the sign-flip p over seeds
+    (`sign_flip_p`); `plot`: also draws those differences into that PNG (`plot_differences`);
+    `pairing`: also how much run i of the two agents share (`pairing_correlation`)."""
+    _refuse_repeats(roots, plot, pairing=pairing)
+    rows, by_seed, agents, in_both = _fig45_data(roots, plot, pairing)
     print("| agent | setting | all 5 passed | travel time (s) | distance (m) | car contact (s) | wall contact (s) |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
@@ -309,6 +317,8 @@ def fig3(*roots: Path, paired: bool = True, resamples: int = RESAMPLES, plot: Pa
     half of them, not at the `stage` column, so that both runs are cut at the same point (for
     fig3_curriculum.sh's 1:1 curriculum it is the stage switch)."""
     _refuse_repeats(roots, plot, "fig3", pairing)
+    if plot is not None or pairing:
+        _fig45_data(roots, plot, pairing)  # refuses them with nothing to compare, before any table
     print("| seed folder | run | reward / step, 2nd half | wall-contact fraction, 2nd half | "
           "eval lap 2nd half (median, s) | eval lap 1st half (median, s) |\n|---|---|---|---|---|---|")
     med = lambda xs: "n/a" if not xs else f"{statistics.median(xs):.2f}"

@@ -152,3 +152,19 @@ def test_lap_command_drives_the_substeps_asked_for(capsys):
     assert out["substeps"] == 10 and out["laps_completed"] == 1 and out["wall_contact_s"] == 0.0
     assert main(["lap", "--track", "procedural:3", "--substeps", "0", "--json"]) == 2
     assert "--substeps" in capsys.readouterr().err
+
+
+def test_reference_laps_drive_the_car_they_are_given(small_track):
+    """gtsjax eval compares a policy with the AI and QSS laps of the car the policy drove: a car
+    with half the power laps slower in both, and the cache keeps the two cars apart."""
+    from gtsjax.opponents import reference_laps
+    from gtsjax.opponents.reference import vehicle_hash
+
+    audi = audi_tt_cup()
+    weak = audi.replace(power=audi.power * 0.5)
+    assert vehicle_hash(weak) != vehicle_hash(audi) and vehicle_hash(audi) == vehicle_hash(audi_tt_cup())
+    base, slow = reference_laps(small_track), reference_laps(small_track, vehicle=weak)
+    assert base == reference_laps(small_track, vehicle=audi_tt_cup())  # None is the Audi
+    assert slow["qss_lap_time_s"] > base["qss_lap_time_s"] + 0.5
+    assert slow["ai_lap_time_s"] > base["ai_lap_time_s"] + 0.5
+    assert base["ai_wall_contact_s"] == 0.0 and slow["ai_wall_contact_s"] == 0.0

@@ -459,6 +459,9 @@ def test_summarise_cli_passes_its_bootstrap_options_to_the_bootstrap(tmp_path, c
         with pytest.raises(SystemExit, match="no agent and the one before it .* ran in two of the sweeps"):
             s.main(["fig45", *opt, "--resamples", "5", str(tmp_path / "t0"), str(tmp_path / "t1")])
         assert capsys.readouterr().out == ""  # refused before any table printed
+        with pytest.raises(SystemExit, match="no agent and the one before it .* ran in two of the sweeps"):
+            s.main(["fig3", *opt, "--resamples", "5", str(tmp_path / "t0"), str(tmp_path / "t1")])
+        assert capsys.readouterr().out == ""  # fig3 too, before its own training table (it printed first until 2026-12-24)
     with pytest.raises(SystemExit, match="--plot -h: expected a FILE.png"):  # an option's value, not a call for help
         s.main(["fig45", "--plot", "-h", *dirs])
 

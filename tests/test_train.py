@@ -420,7 +420,7 @@ def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_ev
     from gtsjax.rl.train import trained_vehicle as _trained_vehicle
     from gtsjax.track import get_track
 
-    seen = {"train": [], "eval": [], "env": [], "eval_substeps": [], "ref_substeps": []}
+    seen = {"train": [], "eval": [], "env": [], "eval_substeps": [], "ref_substeps": [], "ref_vehicle": []}
     orig = loop.stage_params
     monkeypatch.setattr(loop, "stage_params", lambda *a, **kw: seen["train"].append(kw["vehicle"]) or orig(*a, **kw))
     orig_env = loop.make_env
@@ -454,10 +454,12 @@ def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_ev
     monkeypatch.setattr(gtsjax.evaluation, "time_trial", lambda *a, **kw: seen["eval"].append(kw["vehicle"])
                         or seen["eval_substeps"].append(kw["substeps"]) or {})
     monkeypatch.setattr(gtsjax.opponents, "reference_laps",
-                        lambda track, substeps=None: seen["ref_substeps"].append(substeps) or {})
+                        lambda track, substeps=None, vehicle=None: seen["ref_substeps"].append(substeps)
+                        or seen["ref_vehicle"].append(vehicle) or {})
     evaluate_dir(tmp_path, track="procedural:1", cars=1)
     assert abs(float(seen["eval"][-1].wall_friction) - 0.6) < 1e-6
     assert seen["eval_substeps"][-1] == 4 and seen["ref_substeps"] == [4]
+    assert abs(float(seen["ref_vehicle"][-1].wall_friction) - 0.6) < 1e-6  # the AI drives the run's car
     # a run saved before the option existed resumes: the missing option takes its default
     from gtsjax.rl.loop import _jsonable, saved_config
     now = _jsonable(cfg)
@@ -471,6 +473,11 @@ def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_ev
     from gtsjax.rl.cli import _cfg
     parse = lambda *a: _cfg(build_parser().parse_args(["train", "--out", "x", *a]))
     assert parse().substeps == Env.substeps and parse("--substeps", "10").substeps == 10
+    assert parse().batch_size == 256 and parse("--batch-size", "128").batch_size == 128
+    with pytest.raises(UserError, match="--batch-size: expected a count >= 1, got 0"):
+        parse("--batch-size", "0")
+    with pytest.raises(UserError, match="--batch-size must be at most the preset's replay capacity 300,000"):
+        parse("--batch-size", "300001")
     with pytest.raises(UserError, match="--substeps"):
         parse("--substeps", "0")
     from gtsjax.evaluation import time_trial_params
@@ -485,7 +492,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -526,7 +533,7 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step

@@ -20,6 +20,8 @@ def register(sub):
                         "and --resume, a folder that holds a run is refused")
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
+    t.add_argument("--batch-size", type=int, default=None, metavar="B",
+                   help="transitions per gradient update (default: the preset's; cpu 256, paper 4096)")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     t.add_argument("--stop-at", type=int, default=None, metavar="N",
                    help="stop (saved) after the chunk that reaches N transitions; --resume goes on")
@@ -120,6 +122,12 @@ def _cfg(args):
         over["seed"] = args.seed
     if args.total_steps is not None:
         over["total_steps"] = args.total_steps
+    check_count("--batch-size", args.batch_size)
+    if args.batch_size is not None:
+        if args.batch_size > cfg.buffer_size:
+            raise UserError(f"--batch-size must be at most the preset's replay capacity {cfg.buffer_size:,}, "
+                            f"got {args.batch_size:,}")
+        over["batch_size"] = args.batch_size
     if args.curriculum != "none":
         over["n_opponents"] = max(cfg.n_opponents, 1)
         # The curriculum's stages carry the paper's reward; the config records that (and so
@@ -239,7 +247,8 @@ def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
     apply, pparams, meta = load_policy(run_dir)
     track = get_track(track or meta.get("track", "expressway"))
     substeps = trained_substeps(meta)
-    res = time_trial(track, apply, pparams, n_cars=cars, laps=2.2, vehicle=trained_vehicle(meta),
+    vehicle = trained_vehicle(meta)
+    res = time_trial(track, apply, pparams, n_cars=cars, laps=2.2, vehicle=vehicle,
                      substeps=substeps)
     res["track"] = track.name
     res["substeps"] = substeps  # the physics the policy was trained and is timed with
@@ -248,7 +257,7 @@ def evaluate_dir(run_dir, track=None, cars: int = 4) -> dict:
     from gtsjax.opponents import reference_laps
 
     try:
-        ref = reference_laps(track, substeps)
+        ref = reference_laps(track, substeps, vehicle)  # the AI and QSS in the policy's car
     except Exception as e:  # noqa: BLE001 - the policy's result must not be lost to a reference failure
         res["reference_error"] = f"{type(e).__name__}: {e}"
         return res
