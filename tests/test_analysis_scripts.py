@@ -1,5 +1,5 @@
-"""The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise
-and wall_clearance; and the helpers of three benchmarks/experiments scripts (sac_options_256,
+"""The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise,
+wall_clearance and speed_gap; and the helpers of three benchmarks/experiments scripts (sac_options_256,
 sac_narrow_products_256, sac_stacked_critics_256)."""
 
 import importlib.util
@@ -98,6 +98,39 @@ def test_the_scripts_trace_a_saved_policy_with_the_car_and_substeps_it_was_train
     assert s.shape == hit.shape == (20, 2) and track.name.startswith("procedural")
     assert len(seen) == 2 and all(abs(float(vp.wall_friction) - 0.6) < 1e-6 for vp in seen)
     assert [e.substeps for e in envs] == [4, 4]  # and the physics substeps it was trained with
+    # speed_gap: the policy as above, and the AI in the same car with the same substeps
+    import gtsjax.opponents as opp
+    drove, drive = [], opp.drive_laps
+    monkeypatch.setattr(opp, "drive_laps", lambda *a, **kw: drove.append(kw) or drive(*a, **kw))
+    (s, v, d), ai, track = speed_gap.traces(tmp_path, "procedural:1", cars=2, steps=speed_gap.SKIP + 20)
+    assert s.shape == v.shape == d.shape == (20, 2) and len(seen) == 3
+    assert abs(float(drove[0]["vehicle"].wall_friction) - 0.6) < 1e-6 and drove[0]["substeps"] == 4
+    assert ai[0].size > 100 and np.all(ai[1] > 5.0)  # the AI's flying laps, at speed
+
+
+speed_gap = _script("speed_gap")
+
+
+def test_speed_gap_charges_each_stretch_the_time_its_slower_speed_costs():
+    from gtsjax.track import make_track
+
+    a = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+    track = make_track(100.0 * np.stack([np.cos(a), np.sin(a)], 1), np.full(400, 6.0), np.full(400, 6.0))
+    L = float(track.length)
+    s_ai = (np.arange(1000) + 0.5) * L / 1000  # mid-step samples: none on a stretch's edge
+    s_pol = (np.arange(900) + 0.5) * 0.75 * L / 900  # the last quarter never driven
+    out = speed_gap.gap_table(track, (s_pol, np.full(900, 30.0), np.full(900, 2.0)),
+                              (s_ai, np.full(1000, 40.0), np.full(1000, -1.0)), bins=4)
+    seg = L / 4
+    rows = out["rows"]
+    assert [r["lost_s"] for r in rows[:3]] == [round(seg / 30 - seg / 40, 3)] * 3
+    assert np.isnan(rows[3]["lost_s"]) and rows[3]["samples"] == [0, 250]
+    assert out["lost_s"] == round(3 * (seg / 30 - seg / 40), 2)
+    assert out["policy_lap_estimate_s"] == round(3 * seg / 30, 2) and out["ai_lap_estimate_s"] == round(3 * seg / 40, 2)
+    assert (rows[0]["policy_kmh"], rows[0]["ai_kmh"]) == (108.0, 144.0)
+    assert (rows[0]["policy_offset_m"], rows[0]["ai_offset_m"]) == (2.0, 1.0)
+    assert abs(rows[0]["radius_m"] - 100.0) < 1.0  # the circle's radius, from the track's curvature
+    assert (out["policy_offset_median_m"], out["ai_offset_median_m"]) == (2.0, 1.0)
 
 
 def test_program_text_of_two_compiles_from_different_lines_is_equal_and_a_different_program_is_not():
