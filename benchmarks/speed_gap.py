@@ -4,7 +4,7 @@ Usage: python benchmarks/speed_gap.py RUN_DIR_OR_POLICY [--bins 40] [--cars 4] [
 
 The deterministic policy drives `--cars` cars alone from rest (as in `gtsjax eval`, the car and
 physics substeps it was trained with; the first 300 steps, the standing start, skipped); the AI
-drives 2 flying laps at its default pace in the same car (`gtsjax.opponents.drive_laps`). The lap
+drives its first 2 flying laps at its default pace in the same car (`gtsjax.opponents.drive_laps`). The lap
 is cut into `--bins` equal stretches of the centre line; in each, the median speed of each driver
 over every 0.1 s step spent there, the time that stretch takes at that speed (length / speed),
 the median |lateral offset| from the centre line, and the bend's tightest radius. Prints the
@@ -52,11 +52,14 @@ def gap_table(track, pol, ai, bins: int) -> dict:
                      "lost_s": round(float(tp - ta), 3),
                      "policy_offset_m": round(float(pd[b]), 2), "ai_offset_m": round(float(ad[b]), 2),
                      "samples": [int(pn[b]), int(an[b])]})
-    ok = [r for r in rows if np.isfinite(r["lost_s"])]
-    est = lambda key: round(float(np.nansum([seg / (r[key] / 3.6) for r in ok])), 2)
+    ok = np.flatnonzero((pv > 0) & (av > 0))  # stretches both drove (NaN compares False)
+    est = lambda v: round(float(np.sum(seg / v[ok])), 2)
+    for r in rows:  # no sample: None, not NaN (strict JSON has no NaN)
+        r.update({k: None for k, x in r.items() if isinstance(x, float) and not np.isfinite(x)})
     return {"track": track.name, "bins": bins, "stretch_m": round(seg, 1), "rows": rows,
-            "policy_lap_estimate_s": est("policy_kmh"), "ai_lap_estimate_s": est("ai_kmh"),
-            "lost_s": round(float(sum(r["lost_s"] for r in ok)), 2),
+            "stretches_counted": int(ok.size),
+            "policy_lap_estimate_s": est(pv), "ai_lap_estimate_s": est(av),
+            "lost_s": round(float(np.sum(seg / pv[ok] - seg / av[ok])), 2),
             "policy_offset_median_m": round(float(np.nanmedian(np.abs(np.asarray(pol[2], float)))), 2),
             "ai_offset_median_m": round(float(np.nanmedian(np.abs(np.asarray(ai[2], float)))), 2)}
 
@@ -79,7 +82,7 @@ def traces(policy, track_name: str, cars: int, steps: int):
     run = drive_laps(track, ai_driver_params(track, vehicle), laps=2, vehicle=vehicle,
                      substeps=trained_substeps(meta), trace=True)
     tr = run["trace"]
-    on = tr["laps"][:, 0] >= 1  # from the first crossing of the line: the flying laps
+    on = (tr["laps"][:, 0] >= 1) & (tr["laps"][:, 0] <= 2)  # the first two flying laps
     ai = (tr["s"][on, 0], tr["speed"][on, 0], tr["d"][on, 0])
     return (s[SKIP:], v[SKIP:], d[SKIP:]), ai, track
 
@@ -101,12 +104,12 @@ def main(argv=None) -> None:
     if a.json:
         print(json.dumps(out))
         return
-    print(f"{a.policy}: lap from the stretches' median speeds {out['policy_lap_estimate_s']} s, the AI's "
-          f"{out['ai_lap_estimate_s']} s ({out['lost_s']:+.2f} s); median |offset| from the centre line "
+    print(f"{a.policy}: lap from the median speeds of {out['stretches_counted']} of {a.bins} stretches "
+          f"{out['policy_lap_estimate_s']} s, the AI's {out['ai_lap_estimate_s']} s ({out['lost_s']:+.2f} s); median |offset| from the centre line "
           f"{out['policy_offset_median_m']} m, the AI's {out['ai_offset_median_m']} m")
     print("| from (m) | bend radius (m) | policy km/h | AI km/h | lost (s) | policy |offset| (m) | AI |offset| (m) |")
     print("|---|---|---|---|---|---|---|")
-    for r in sorted((r for r in out["rows"] if np.isfinite(r["lost_s"])), key=lambda r: -r["lost_s"])[:a.top]:
+    for r in sorted((r for r in out["rows"] if r["lost_s"] is not None), key=lambda r: -r["lost_s"])[:a.top]:
         print(f"| {r['from_m']} | {r['radius_m'] or 'straight'} | {r['policy_kmh']} | {r['ai_kmh']} | "
               f"{r['lost_s']:+.3f} | {r['policy_offset_m']} | {r['ai_offset_m']} |")
 

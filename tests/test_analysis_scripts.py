@@ -6,6 +6,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 
 def _script(name, folder="benchmarks"):
@@ -124,8 +125,10 @@ def test_speed_gap_charges_each_stretch_the_time_its_slower_speed_costs():
     seg = L / 4
     rows = out["rows"]
     assert [r["lost_s"] for r in rows[:3]] == [round(seg / 30 - seg / 40, 3)] * 3
-    assert np.isnan(rows[3]["lost_s"]) and rows[3]["samples"] == [0, 250]
-    assert out["lost_s"] == round(3 * (seg / 30 - seg / 40), 2)
+    assert rows[3]["lost_s"] is None and rows[3]["policy_kmh"] is None and rows[3]["samples"] == [0, 250]
+    assert out["stretches_counted"] == 3 and out["lost_s"] == round(3 * (seg / 30 - seg / 40), 2)
+    import json
+    json.loads(json.dumps(out), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))  # strict JSON
     assert out["policy_lap_estimate_s"] == round(3 * seg / 30, 2) and out["ai_lap_estimate_s"] == round(3 * seg / 40, 2)
     assert (rows[0]["policy_kmh"], rows[0]["ai_kmh"]) == (108.0, 144.0)
     assert (rows[0]["policy_offset_m"], rows[0]["ai_offset_m"]) == (2.0, 1.0)
