@@ -119,10 +119,12 @@ def _discs(pos, yaw, p: VehicleParams):
 SAME_STRETCH_M = 60.0
 
 
-def same_stretch(s, length):
-    """(..., C, C) bool: pairs of cars within SAME_STRETCH_M of each other along the centre line;
-    s (..., C) arc lengths, m; length: the lap, m."""
-    return jnp.abs(wrap_progress(s[..., :, None] - s[..., None, :], length)) < SAME_STRETCH_M
+def same_stretch(s, length, ref=None):
+    """(..., R, C) bool: [r, c] when car c is within SAME_STRETCH_M of reference car r along the
+    centre line; s (..., C) arc lengths, m; ref (..., R) the reference cars' (None: s itself,
+    every pair, (..., C, C)); length: the lap, m."""
+    ref = s if ref is None else ref
+    return jnp.abs(wrap_progress(ref[..., :, None] - s[..., None, :], length)) < SAME_STRETCH_M
 
 
 def car_contact(car: CarState, active, p: VehicleParams, same=None):

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from gtsjax.contact import SAME_STRETCH_M, car_contact, footprint_corners, same_stretch, wall_clearance, wall_contact
+from gtsjax.contact import car_contact, footprint_corners, same_stretch, wall_clearance, wall_contact
 from gtsjax.env.rewards import RewardParams, overtaking_reward, reward_wall_flag
 from gtsjax.opponents.ai import ai_driver, line_heading
 from gtsjax.opponents.scripted import DriverParams, default_driver_params
@@ -80,8 +80,12 @@ def make_scenario(n_opponents_max: int, kind: str = "stage1") -> ScenarioParams:
 PHYSICS_VERSION = 2
 
 
+class StartsOverlapError(ValueError):
+    """A scenario's cars would start on top of each other on this track (`check_starts_apart`)."""
+
+
 def check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> None:
-    """ValueError when two cars of a scenario would start on top of each other: the gaps wrap
+    """StartsOverlapError (a ValueError) when two cars of a scenario would start on top of each other: the gaps wrap
     around a lap shorter than they reach (on an 800 m lap, B's 800 m gap puts car 4 on the ego)."""
     try:
         n, length, body = int(sc.n_active), float(track.length), 2.0 * float(vehicle.length)
@@ -95,7 +99,7 @@ def check_starts_apart(sc: ScenarioParams, track: Track, vehicle, kind: str) -> 
     np.fill_diagonal(apart, np.inf)
     if apart.min() < body:
         a, b = np.unravel_index(np.argmin(apart), apart.shape)
-        raise ValueError(f"scenario {kind!r} on track {track.name!r} ({length:.0f} m): cars {min(a, b)} and "
+        raise StartsOverlapError(f"scenario {kind!r} on track {track.name!r} ({length:.0f} m): cars {min(a, b)} and "
                          f"{max(a, b)} would start {apart.min():.1f} m apart (the gaps "
                          f"{', '.join(f'{g:.0f}' for g in starts[1:])} m wrap around the lap); "
                          f"expected starts at least {body:.1f} m apart: use a longer track")
@@ -209,7 +213,7 @@ class Env:
                        reward: RewardParams | None = None, driver: DriverParams | None = None,
                        max_steps: int = 1000, check_starts: bool = True) -> EnvParams:
         """`check_starts`: refuse a scenario whose cars would start on top of each other
-        (`check_starts_apart`); off where the caller has checked, or to rebuild a recording's params."""
+        (`check_starts_apart`, a StartsOverlapError); off only to rebuild a recording's params."""
         vehicle = audi_tt_cup() if vehicle is None else vehicle
         sc = make_scenario(self.n_opponents, scenario)
         if check_starts:
@@ -441,8 +445,7 @@ class Env:
         if self.n_cars > 1:
             others = footprint_corners(state.car.pos[:, 1:], state.car.yaw[:, 1:], vp)
             # Not the cars on another branch of a crossover: they pass over or under the ego.
-            omask = state.active[:, 1:] & (jnp.abs(wrap_progress(state.s[:, 1:] - state.s[:, :1], tr.length))
-                                           < SAME_STRETCH_M)  # the ego's row of `same_stretch` only
+            omask = state.active[:, 1:] & same_stretch(state.s[:, 1:], tr.length, ref=state.s[:, :1])[:, 0]
         else:
             others = jnp.zeros((G, 0, 4, 2))
             omask = jnp.zeros((G, 0), bool)

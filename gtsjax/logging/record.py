@@ -230,14 +230,8 @@ def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
     env = Env.for_track(track, n_sims=1, n_egos=1, n_opponents=SCENARIO_OPPONENTS[scenario],
                         driver=_import(opp_ref), substeps=substeps)
     dp_ref = driver_params_ref(opp_ref) if dp_ref == "auto" else dp_ref
-    from gtsjax.env.world import check_starts_apart, make_scenario
-    from gtsjax.vehicle import audi_tt_cup
+    from gtsjax.env.world import StartsOverlapError
 
-    try:  # a scenario this track cannot hold: one line, not a traceback
-        check_starts_apart(make_scenario(env.n_opponents, scenario), track,
-                            audi_tt_cup() if vehicle is None else vehicle, scenario)
-    except ValueError as e:
-        raise _user_error(f"--scenario {scenario}: {e}") from None
     # the opponents drive the recorded car: its own line, profile and tables where the function
     # takes a car (the centre line's does not)
     if dp_ref:
@@ -246,8 +240,10 @@ def build_world(track, scenario: str, steps: int, opp_ref: str | None = None,
     else:
         dp = None
     # max_steps = steps + 1: the recorded window never contains the env's auto-reset.
-    params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle,
-                                check_starts=False)  # checked above
+    try:
+        params = env.default_params(track, scenario, driver=dp, max_steps=steps + 1, vehicle=vehicle)
+    except StartsOverlapError as e:  # a scenario this track cannot hold: one line, not a traceback
+        raise _user_error(f"--scenario {scenario}: {e}") from None
     return env, params, opp_ref, dp_ref
 
 
