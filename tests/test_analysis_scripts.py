@@ -3,6 +3,7 @@ wall_clearance and speed_gap; and the helpers of three benchmarks/experiments sc
 sac_narrow_products_256, sac_stacked_critics_256)."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -127,7 +128,6 @@ def test_speed_gap_charges_each_stretch_the_time_its_slower_speed_costs():
     assert [r["lost_s"] for r in rows[:3]] == [round(seg / 30 - seg / 40, 3)] * 3
     assert rows[3]["lost_s"] is None and rows[3]["policy_kmh"] is None and rows[3]["samples"] == [0, 250]
     assert out["stretches_counted"] == 3 and out["lost_s"] == round(3 * (seg / 30 - seg / 40), 2)
-    import json
     json.loads(json.dumps(out), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))  # strict JSON
     assert out["policy_lap_estimate_s"] == round(3 * seg / 30, 2) and out["ai_lap_estimate_s"] == round(3 * seg / 40, 2)
     assert (rows[0]["policy_kmh"], rows[0]["ai_kmh"]) == (108.0, 144.0)
