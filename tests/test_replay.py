@@ -144,3 +144,57 @@ def test_bench_replay_insert_reports_the_call_the_scan_and_the_floor():
     r = bench_replay_insert(capacity=1000, n=20, repeats=1, scan_length=10)
     assert set(r) == {"ms_per_insert", "ms_per_insert_in_scan", "ms_per_call_floor"}
     assert all(0 < v < 1e3 for v in r.values())
+
+
+# ------------------------------------------------------------------------------------- n-step
+
+
+def _nstep_reference(rew, term, trunc, first, n, stride, gamma):
+    """The n-step fields of a sample starting at buffer row `first`, walked row by row."""
+    c = len(rew)
+    ret, k = 0.0, 0
+    while True:
+        row = (first + k * stride) % c
+        ret += gamma ** k * rew[row]
+        k += 1
+        if term[row] or trunc[row] or k == n:
+            return ret, row, gamma ** k
+
+
+@pytest.mark.parametrize("steps", [5, 13])  # before and after the ring wraps (capacity 12 = 6 steps)
+def test_nstep_sums_discounted_rewards_stops_at_episode_ends_and_discounts_the_bootstrap(steps):
+    cars, cap, n, gamma = 2, 12, 3, 0.9
+    rng = np.random.default_rng(steps)
+    st = replay.init(cap, 3, 2)
+    for t in range(steps):
+        batch = rows(t * cars, cars)
+        st = replay.add(st, batch.replace(reward=jnp.asarray(rng.normal(size=cars), jnp.float32),
+                                          terminated=jnp.asarray(rng.random(cars) < 0.2),
+                                          truncated=jnp.asarray(rng.random(cars) < 0.2)))
+    b = replay.sample_nstep(jax.random.key(1), st, 400, n, cars, gamma)
+    rew, term, trunc = (np.asarray(x) for x in (st.reward, st.terminated, st.truncated))
+    first_ids = np.asarray(b.obs[:, 0]).astype(int)  # rows() writes the global index into obs
+    written = steps * cars
+    oldest = max(0, written - cap)
+    # first rows: every written row with n - 1 successors, and only those
+    assert set(first_ids) == set(range(oldest, written - (n - 1) * cars))
+    for j, gid in enumerate(first_ids):
+        ret, last_row, disc = _nstep_reference(rew, term, trunc, gid % cap, n, cars, gamma)
+        np.testing.assert_allclose(float(b.reward[j]), ret, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(float(b.discount[j]), disc, rtol=1e-6)
+        assert float(b.next_obs[j, 0]) == float(st.next_obs[last_row, 0])
+        assert bool(b.terminated[j]) == term[last_row] and bool(b.truncated[j]) == trunc[last_row]
+        assert float(b.action[j, 0]) == -gid  # the first row's action
+        # the look-ahead stays with the same car: rows k * stride apart hold the same car index
+        assert (int(st.obs[last_row, 0]) - gid) % cars == 0
+
+
+def test_nstep_of_one_is_the_one_step_transition_with_gamma_and_bad_arguments_are_refused():
+    st = replay.add(replay.init(20, 3, 2), rows(0, 20))
+    b = replay.sample_nstep(jax.random.key(0), st, 64, 1, 4, 0.99)
+    assert_aligned(b)
+    np.testing.assert_allclose(np.asarray(b.discount), 0.99)
+    assert replay.sample(jax.random.key(0), st, 64).discount is None
+    for n, stride in [(0, 4), (2, 0), (6, 4)]:  # (6 - 1) * 4 = 20 rows of look-ahead: no room
+        with pytest.raises(ValueError, match="sample_nstep"):
+            replay.sample_nstep(jax.random.key(0), st, 8, n, stride, 0.99)

@@ -147,6 +147,32 @@ def test_critic_target_hand_computed():
     np.testing.assert_array_equal(np.asarray(y), np.asarray(y_untrunc))
 
 
+def test_an_nstep_batch_bootstraps_with_its_own_discount_in_sac_and_td3_targets():
+    state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    batch = make_batch(2)
+    key, alpha = jax.random.key(4), 0.37
+    disc = jnp.asarray(0.9 ** np.array([1, 2, 3, 3, 1, 2, 3, 2]), jnp.float32)
+    y1 = np.asarray(critic_target(key, state.actor_params, state.target_critic_params, alpha, batch, config=TINY), np.float64)
+    yn = np.asarray(critic_target(key, state.actor_params, state.target_critic_params, alpha,
+                                  batch.replace(discount=disc), config=TINY), np.float64)
+    r, term = np.asarray(batch.reward, np.float64), np.asarray(batch.terminated, np.float64)
+    # the bootstrapped part (y - r) scales from gamma to the row's own discount; terminal rows stay r
+    np.testing.assert_allclose(yn - r, (y1 - r) / 0.9 * np.asarray(disc, np.float64), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(yn[term == 1], r[term == 1], rtol=1e-6)
+    # a discount of gamma everywhere is the one-step target, bit for bit
+    same = critic_target(key, state.actor_params, state.target_critic_params, alpha,
+                         batch.replace(discount=jnp.full((8,), 0.9, jnp.float32)), config=TINY)
+    np.testing.assert_array_equal(np.asarray(same), y1.astype(np.float32))
+    s = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    z = jax.random.normal(key, (8, ACT))
+    t1 = np.asarray(td3.critic_target(None, s.target_actor_params, s.target_critic_params, batch, TD3TINY, z), np.float64)
+    tn = np.asarray(td3.critic_target(None, s.target_actor_params, s.target_critic_params,
+                                      batch.replace(discount=disc), TD3TINY, z), np.float64)
+    np.testing.assert_allclose(tn - r, (t1 - r) / 0.9 * np.asarray(disc, np.float64), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="discount"):
+        sac.sac_update(key, state, batch.replace(discount=disc[:4]), TINY)
+
+
 def test_losses_hand_computed():
     state = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
     batch = make_batch(1)

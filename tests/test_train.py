@@ -683,6 +683,36 @@ def test_no_update_runs_before_start_steps_and_then_updates_per_step_per_world_s
     assert int(ts.learner.step) == 16 * 2
 
 
+def test_n_step_option_samples_n_step_targets_with_the_cars_as_stride(monkeypatch):
+    from gtsjax.cli import UserError, build_parser
+    from gtsjax.replay import buffer as rb
+    from gtsjax.rl.cli import _cfg
+    from gtsjax.rl.loop import _jsonable, saved_config
+    from gtsjax.track import get_track
+
+    parse = lambda *a: _cfg(build_parser().parse_args(["train", "--out", "x", *a]))
+    assert parse().n_step == 1 and parse("--n-step", "3").n_step == 3
+    with pytest.raises(UserError, match="--n-step"):
+        parse("--n-step", "0")
+    # a run saved before the option existed resumes with one-step targets
+    assert saved_config({k: v for k, v in _jsonable(TINY).items() if k != "n_step"})["n_step"] == 1
+    calls = []
+    real = rb.sample_nstep
+    monkeypatch.setattr(rb, "sample_nstep", lambda *a: calls.append(a[2:]) or real(*a))
+    cfg = dataclasses.replace(TINY, n_step=3)
+    track = get_track("procedural:1")
+    env = make_env(cfg, track)
+    tr = Trainer(cfg, env)
+    params = stage_params(env, track, Stage("stage1", 1000, "stage1"))
+    ts = tr.init(jax.random.key(0), params)
+    for _ in range(2):
+        ts, m = tr.run_chunk(ts, params)
+    assert calls == [(cfg.batch_size, 3, env.n_groups, cfg.gamma)]  # traced once, stride = the cars
+    assert int(ts.learner.step) == 16 and np.isfinite(float(m["critic_loss"]))
+    with pytest.raises(ValueError, match="n_step"):
+        Trainer(dataclasses.replace(TINY, n_step=0), env)
+
+
 def _tb_events(tb_dir):
     """Every event of every event file in tb_dir, file by file in name (= opening) order."""
     import struct

@@ -19,6 +19,11 @@ Memory at C = 1e6, obs_dim = 96, act_dim = 2 with float32 observations:
 `add` writes B rows at (insert_pos + arange(B)) % C with one scatter per field: O(B) work. Wrap it in a
 `jax.jit(..., donate_argnums=0)` (see `add_jit`) so XLA updates the buffer in place instead of copying.
 The random key is an argument of `sample`, never part of the state.
+
+n-step returns (`sample_nstep`): when every `add` writes the same number S of rows (one row per
+car per world step, in car order, as the trainer does), the row of the same car k steps later is
+k * S rows further on (mod C), so an n-step target needs no extra storage: it sums the rewards of
+rows i, i + S, ..., stopping at the first row that ends an episode.
 """
 
 from __future__ import annotations
@@ -42,6 +47,14 @@ class Transition:
     next_obs: jax.Array
     terminated: jax.Array
     truncated: jax.Array
+    discount: jax.Array | None = None
+    """(B,) float32 or None: the factor on the bootstrapped value in the critic target. None: the
+    learner's gamma (a one-step transition); `sample_nstep` sets gamma^m for m summed rewards."""
+
+
+def bootstrap_discount(batch: Transition, gamma: float):
+    """The factor on the bootstrapped value: `batch.discount` (B,) where set, else gamma."""
+    return gamma if batch.discount is None else batch.discount
 
 
 @struct.dataclass
@@ -141,6 +154,52 @@ def sample(key: jax.Array, state: ReplayState, batch_size: int) -> Transition:
         next_obs=take(state.next_obs).astype(jnp.float32),
         terminated=take(state.terminated),
         truncated=take(state.truncated),
+    )
+
+
+def sample_nstep(key: jax.Array, state: ReplayState, batch_size: int, n: int, stride: int,
+                 gamma: float) -> Transition:
+    """`batch_size` n-step transitions whose first rows are drawn uniformly from the written rows
+    that have n - 1 successors (rows i + k * stride, k < n, all written after row i).
+
+    stride: rows per `add` (S above; the trainer's n_sims * n_egos). Each sample's
+      reward     = sum_{k<m} gamma^k r_{i+kS}, m = n or the steps up to and including the first
+                   row that is terminated or truncated,
+      next_obs, terminated, truncated = those of row i + (m-1) S,
+      discount   = gamma^m,
+    so that the critic target r + discount * (1 - terminated) * V(next_obs) bootstraps through a
+    truncation and not through a termination, as the one-step one does. The soft value's entropy
+    bonus is only that of the bootstrapped state (the intermediate steps' are not summed; their
+    actions came from older policies). n = 1 gives `sample`'s fields with discount = gamma (drawn
+    over all written rows, but with another index stream than `sample`).
+    """
+    if n < 1 or stride < 1:
+        raise ValueError(f"replay.sample_nstep: n and stride must be >= 1, got {n}, {stride}")
+    c = state.capacity
+    if (n - 1) * stride >= c:
+        raise ValueError(f"replay.sample_nstep: (n - 1) * stride = {(n - 1) * stride} rows of look-ahead "
+                         f"do not fit capacity {c}")
+    valid = jnp.maximum(state.size - (n - 1) * stride, 1)
+    oldest = (state.insert_pos - state.size) % c  # 0 until the buffer is full, then insert_pos
+    first = (oldest + jax.random.randint(key, (batch_size,), 0, valid, dtype=jnp.int32)) % c
+    rows = (first[None] + stride * jnp.arange(n, dtype=jnp.int32)[:, None]) % c  # (n, B)
+    take = lambda buf, idx: jnp.take(buf, idx, axis=0, mode="clip")
+    r, term, trunc = take(state.reward, rows), take(state.terminated, rows), take(state.truncated, rows)
+    done = term | trunc
+    # Row k counts if no earlier row ended the episode.
+    alive = jnp.cumprod(jnp.concatenate([jnp.ones((1, batch_size), bool), ~done[:-1]]), axis=0).astype(bool)
+    powers = jnp.asarray(gamma, jnp.float32) ** jnp.arange(n, dtype=jnp.float32)
+    ret = jnp.sum(jnp.where(alive, powers[:, None] * r, 0.0), axis=0)
+    m = jnp.sum(alive, axis=0).astype(jnp.int32)  # rewards summed, 1..n
+    last = jnp.take_along_axis(rows, (m - 1)[None], axis=0)[0]
+    return Transition(
+        obs=take(state.obs, first).astype(jnp.float32),
+        action=take(state.action, first),
+        reward=ret,
+        next_obs=take(state.next_obs, last).astype(jnp.float32),
+        terminated=take(state.terminated, last),
+        truncated=take(state.truncated, last),
+        discount=jnp.asarray(gamma, jnp.float32) ** m.astype(jnp.float32),
     )
 
 

@@ -22,6 +22,9 @@ def register(sub):
     t.add_argument("--total-steps", type=int, default=None, help="override total transitions")
     t.add_argument("--batch-size", type=int, default=None, metavar="B",
                    help="transitions per gradient update (default: the preset's; cpu 256, paper 4096)")
+    t.add_argument("--n-step", type=int, default=None, metavar="N",
+                   help="rewards summed into each critic target before it bootstraps (default: the "
+                        "preset's, 1 = the paper's one-step target)")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     t.add_argument("--stop-at", type=int, default=None, metavar="N",
                    help="stop (saved) after the chunk that reaches N transitions; --resume goes on")
@@ -128,6 +131,9 @@ def _cfg(args):
             raise UserError(f"--batch-size must be at most the preset's replay capacity {cfg.buffer_size:,}, "
                             f"got {args.batch_size:,}")
         over["batch_size"] = args.batch_size
+    check_count("--n-step", args.n_step)
+    if args.n_step is not None:
+        over["n_step"] = args.n_step
     if args.curriculum != "none":
         over["n_opponents"] = max(cfg.n_opponents, 1)
         # The curriculum's stages carry the paper's reward; the config records that (and so

@@ -11,7 +11,8 @@ Actions are in policy units [-1, 1]; `gtsjax.rl.networks.to_env_action(a, config
 them to env units.
 
 Bootstrapping: target = r + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha * log pi(a'|s')),
-a' ~ pi(.|s'). Truncated transitions still bootstrap (truncation only ends the episode).
+a' ~ pi(.|s'). Truncated transitions still bootstrap (truncation only ends the episode). An n-step
+batch (`replay.sample_nstep`) carries its own `discount` = gamma^m in place of gamma.
 
 Temperature: one alpha for the summed log-probability (Haarnoja et al.; the default), or, with a
 tuple `target_entropy`, one alpha_i per action component with its own target H_i: every
@@ -36,7 +37,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gtsjax.replay.buffer import Transition
+from gtsjax.replay.buffer import Transition, bootstrap_discount
 from gtsjax.rl import networks as nets
 from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 
@@ -246,7 +247,7 @@ def _check_batch(state: SACState, batch: Transition, config: SACConfig) -> None:
                          f"{config.target_entropy!r} needs {want}")
     b = batch.obs.shape[0]
     for name, shape in [("action", (b, act_dim)), ("reward", (b,)), ("next_obs", (b, obs_dim)),
-                        ("terminated", (b,)), ("truncated", (b,))]:
+                        ("terminated", (b,)), ("truncated", (b,))] + ([("discount", (b,))] if batch.discount is not None else []):
         if tuple(getattr(batch, name).shape) != shape:
             raise ValueError(f"sac_update: batch.{name} must be {shape}, got {tuple(getattr(batch, name).shape)}")
 
@@ -255,14 +256,15 @@ def critic_target(
     key: jax.Array | None, actor_params, target_critic_params, alpha, batch: Transition, config: SACConfig,
     eps: jax.Array | None = None,
 ) -> jax.Array:
-    """r * reward_scale + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha log pi(a'|s')), a' ~ pi(s').
+    """r * reward_scale + gamma * (1 - terminated) * (min_j Q'_j(s', a') - alpha log pi(a'|s')), a' ~ pi(s')
+    (gamma: `batch.discount` where the batch carries one, an n-step batch's gamma^m).
 
     alpha: () or, with per-action temperatures, (act_dim,). eps (B, act_dim): the noise of a'
     (default `jax.random.normal(key, (B, act_dim))`)."""
     next_a, _, ent_term = _sample_with_entropy_term(key, actor_params, batch.next_obs, alpha, config, eps)
     q_next = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, next_a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
-    y = config.reward_scale * batch.reward + config.gamma * mask * (q_next - ent_term)
+    y = config.reward_scale * batch.reward + bootstrap_discount(batch, config.gamma) * mask * (q_next - ent_term)
     return jax.lax.stop_gradient(y)
 
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gtsjax.replay.buffer import Transition
+from gtsjax.replay.buffer import Transition, bootstrap_discount
 from gtsjax.rl import networks as nets
 from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 from gtsjax.rl.sac import finite_step
@@ -101,12 +101,13 @@ def target_action(key: jax.Array | None, target_actor_params, next_obs: jax.Arra
 
 def critic_target(key, target_actor_params, target_critic_params, batch: Transition, config: TD3Config,
                   z: jax.Array | None = None):
-    """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~); z: the smoothing noise's
+    """r * reward_scale + gamma * (1 - terminated) * min_j Q'_j(s', a'~) (gamma: `batch.discount`
+    where the batch carries one, an n-step batch's gamma^m); z: the smoothing noise's
     standard normal draw (B, act_dim), default `jax.random.normal(key, (B, act_dim))`."""
     a = target_action(key, target_actor_params, batch.next_obs, config, z)
     q = jnp.min(nets.critic_apply(target_critic_params, batch.next_obs, a, config.matmul_dtype), axis=0)
     mask = 1.0 - batch.terminated.astype(jnp.float32)
-    return jax.lax.stop_gradient(config.reward_scale * batch.reward + config.gamma * mask * q)
+    return jax.lax.stop_gradient(config.reward_scale * batch.reward + bootstrap_discount(batch, config.gamma) * mask * q)
 
 
 def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3Config):

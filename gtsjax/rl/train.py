@@ -98,6 +98,9 @@ class TrainConfig:
     explores (the paper)."""
     updates_per_step: int = 1
     """Gradient updates per world step (one world step = n_sims * n_egos transitions)."""
+    n_step: int = 1
+    """Rewards summed into each critic target before it bootstraps (`replay.sample_nstep`; 1: the
+    one-step target of the paper's SAC and TD3)."""
     episode_steps: int = 1000
     """Episode length at 10 Hz (paper: 1000)."""
     chunk_steps: int = 250
@@ -216,6 +219,9 @@ class Trainer:
             raise ValueError(f"stage1_wall_margin must be finite and >= 0 (m), got {cfg.stage1_wall_margin}")
         if cfg.wall_friction is not None and not cfg.wall_friction >= 0:
             raise ValueError(f"wall_friction must be >= 0 (or None), got {cfg.wall_friction}")
+        if not (isinstance(cfg.n_step, int) and 1 <= cfg.n_step and (cfg.n_step - 1) * env.n_groups < cfg.buffer_size):
+            raise ValueError(f"n_step must be an integer >= 1 whose look-ahead ((n_step - 1) x {env.n_groups} rows) "
+                             f"fits the buffer of {cfg.buffer_size}, got {cfg.n_step!r}")
         if not 0 <= cfg.greedy_egos < env.n_groups:
             raise ValueError(f"greedy_egos must be in [0, {env.n_groups}) (the learning cars), got {cfg.greedy_egos}")
         self.scale = jnp.asarray(self.lcfg.action_scale, jnp.float32)
@@ -271,7 +277,10 @@ class Trainer:
             def one(carry, k):
                 learner = carry
                 k_s, k_u = jax.random.split(k)
-                b = rb.sample(k_s, buffer, cfg.batch_size)
+                if cfg.n_step == 1:
+                    b = rb.sample(k_s, buffer, cfg.batch_size)
+                else:  # one add per world step writes G rows, car by car: the stride
+                    b = rb.sample_nstep(k_s, buffer, cfg.batch_size, cfg.n_step, G, cfg.gamma)
                 b = b.replace(obs=ts.norm(b.obs), next_obs=ts.norm(b.next_obs))
                 learner, m = self._update(k_u, learner, b, self.lcfg)
                 return learner, m["critic_loss"]
