@@ -150,7 +150,8 @@ def test_bench_replay_insert_reports_the_call_the_scan_and_the_floor():
 
 
 def _nstep_reference(rew, term, trunc, first, n, stride, gamma):
-    """The n-step fields of a sample starting at buffer row `first`, walked row by row."""
+    """(return, last row, discount, rewards summed) of a sample starting at buffer row `first`,
+    walked row by row."""
     c = len(rew)
     ret, k = 0.0, 0
     while True:
@@ -158,12 +159,14 @@ def _nstep_reference(rew, term, trunc, first, n, stride, gamma):
         ret += gamma ** k * rew[row]
         k += 1
         if term[row] or trunc[row] or k == n:
-            return ret, row, gamma ** k
+            return ret, row, gamma ** k, k
 
 
-@pytest.mark.parametrize("steps", [5, 13])  # before and after the ring wraps (capacity 12 = 6 steps)
-def test_nstep_sums_discounted_rewards_stops_at_episode_ends_and_discounts_the_bootstrap(steps):
-    cars, cap, n, gamma = 2, 12, 3, 0.9
+# before and after the ring wraps (capacity 12 = 6 steps of 2 cars), and a capacity that is not a
+# multiple of the cars (a step's rows straddle the wrap)
+@pytest.mark.parametrize("steps,cap", [(5, 12), (13, 12), (9, 13)])
+def test_nstep_sums_discounted_rewards_stops_at_episode_ends_and_discounts_the_bootstrap(steps, cap):
+    cars, n, gamma = 2, 3, 0.9
     rng = np.random.default_rng(steps)
     st = replay.init(cap, 3, 2)
     for t in range(steps):
@@ -179,14 +182,14 @@ def test_nstep_sums_discounted_rewards_stops_at_episode_ends_and_discounts_the_b
     # first rows: every written row with n - 1 successors, and only those
     assert set(first_ids) == set(range(oldest, written - (n - 1) * cars))
     for j, gid in enumerate(first_ids):
-        ret, last_row, disc = _nstep_reference(rew, term, trunc, gid % cap, n, cars, gamma)
+        ret, last_row, disc, m = _nstep_reference(rew, term, trunc, gid % cap, n, cars, gamma)
         np.testing.assert_allclose(float(b.reward[j]), ret, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(float(b.discount[j]), disc, rtol=1e-6)
         assert float(b.next_obs[j, 0]) == float(st.next_obs[last_row, 0])
         assert bool(b.terminated[j]) == term[last_row] and bool(b.truncated[j]) == trunc[last_row]
         assert float(b.action[j, 0]) == -gid  # the first row's action
-        # the look-ahead stays with the same car: rows k * stride apart hold the same car index
-        assert (int(st.obs[last_row, 0]) - gid) % cars == 0
+        # the look-ahead stays with the same car: the last row is that car's m - 1 steps later
+        assert int(st.obs[last_row, 0]) == gid + (m - 1) * cars
 
 
 def test_nstep_of_one_is_the_one_step_transition_with_gamma_and_bad_arguments_are_refused():

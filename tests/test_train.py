@@ -492,7 +492,8 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None,
+                     n_step=None)
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -533,7 +534,8 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
                      target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None)
+                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None,
+                     n_step=None)
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
@@ -699,7 +701,7 @@ def test_n_step_option_samples_n_step_targets_with_the_cars_as_stride(monkeypatc
     calls = []
     real = rb.sample_nstep
     monkeypatch.setattr(rb, "sample_nstep", lambda *a: calls.append(a[2:]) or real(*a))
-    cfg = dataclasses.replace(TINY, n_step=3)
+    cfg = dataclasses.replace(TINY, n_step=3, n_sims=2)  # 2 x 4 cars: the stride is all 8, not n_egos
     track = get_track("procedural:1")
     env = make_env(cfg, track)
     tr = Trainer(cfg, env)
@@ -707,8 +709,10 @@ def test_n_step_option_samples_n_step_targets_with_the_cars_as_stride(monkeypatc
     ts = tr.init(jax.random.key(0), params)
     for _ in range(2):
         ts, m = tr.run_chunk(ts, params)
-    assert calls == [(cfg.batch_size, 3, env.n_groups, cfg.gamma)]  # traced once, stride = the cars
-    assert int(ts.learner.step) == 16 and np.isfinite(float(m["critic_loss"]))
+    assert calls == [(cfg.batch_size, 3, 8, cfg.gamma)]  # traced once, stride = every car
+    # updates from the world step at which 100 (start_steps) transitions are stored: 104, ..., 160
+    # in the first chunk (8 steps), all 20 in the second
+    assert int(ts.learner.step) == 28 and np.isfinite(float(m["critic_loss"]))
     with pytest.raises(ValueError, match="n_step"):
         Trainer(dataclasses.replace(TINY, n_step=0), env)
 

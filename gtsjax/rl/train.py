@@ -302,7 +302,8 @@ class Trainer:
                                                    next_obs=info["final_obs"], terminated=term,
                                                    truncated=trunc))
             n = n + G
-            ready = (buffer.size >= cfg.batch_size) & (n >= cfg.start_steps)
+            # n-step targets also need every sampled first row's n - 1 successors written
+            ready = (buffer.size >= max(cfg.batch_size, (cfg.n_step - 1) * G + 1)) & (n >= cfg.start_steps)
             learner, closs = jax.lax.cond(
                 ready, lambda l: update_many(l, buffer, k_upd), lambda l: (l, jnp.float32(jnp.nan)),
                 learner)
