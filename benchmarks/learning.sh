@@ -12,7 +12,7 @@
 # WALL_MARGIN=<m> charges the wall penalty also within m metres of a wall (preset 0.2; 0: the paper's);
 # BATCH=<B> sets the transitions per gradient update (preset 256);
 # TOTAL_STEPS=<N> the transitions at which a run stops if the time has not run out (preset 2,000,000;
-# a run longer than 30 minutes needs more); N_STEP=<n> sums n rewards into each critic target (preset 1);
+# a run longer than 30 minutes needs more); N_STEP=<n> sums n rewards into each critic target (preset 3 since 2026-12-25; 1 before);
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder

@@ -693,7 +693,8 @@ def test_n_step_option_samples_n_step_targets_with_the_cars_as_stride(monkeypatc
     from gtsjax.track import get_track
 
     parse = lambda *a: _cfg(build_parser().parse_args(["train", "--out", "x", *a]))
-    assert parse().n_step == 1 and parse("--n-step", "3").n_step == 3
+    # the cpu preset (the default) sums 3 rewards, the paper's keeps the one-step target
+    assert (parse().n_step, parse("--preset", "paper").n_step, parse("--n-step", "1").n_step) == (3, 1, 1)
     with pytest.raises(UserError, match="--n-step"):
         parse("--n-step", "0")
     # a run saved before the option existed resumes with one-step targets

@@ -24,7 +24,7 @@ def register(sub):
                    help="transitions per gradient update (default: the preset's; cpu 256, paper 4096)")
     t.add_argument("--n-step", type=int, default=None, metavar="N",
                    help="rewards summed into each critic target before it bootstraps (default: the "
-                        "preset's, 1 = the paper's one-step target)")
+                        "preset's: cpu 3; paper 1, the paper's one-step target)")
     t.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     t.add_argument("--stop-at", type=int, default=None, metavar="N",
                    help="stop (saved) after the chunk that reaches N transitions; --resume goes on")

@@ -172,14 +172,15 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     # Sized to learn quickly on 2 CPU cores: fewer cars and a smaller batch so that updates are
     # cheap, more updates per transition, a shorter random phase (docs/training.md).
-    # The last four settings are the learning benchmark's best (docs/results.md): a 4x wall
-    # weight, a lower entropy target, 4 of the 16 cars driving the noise-free policy and a 0.2 m
-    # wall margin in the reward (0.3 m until 2026-12-17).
+    # The last five settings are the learning benchmark's best (docs/results.md): a 4x wall
+    # weight, a lower entropy target, 4 of the 16 cars driving the noise-free policy, a 0.2 m
+    # wall margin in the reward (0.3 m until 2026-12-17) and 3-step critic targets (one step
+    # until 2026-12-25: with the axle-load cap it passed 1 seed of 4, 3-step targets all 4).
     "cpu": TrainConfig(n_sims=1, n_egos=16, n_opponents=0, batch_size=256, buffer_size=300_000,
                        start_steps=8_000, updates_per_step=2, chunk_steps=250,
                        total_steps=2_000_000, eval_every_chunks=4, init_alpha=0.2,
                        reward_scale=0.1, stage1_c_w=0.02, target_entropy=-4.0, greedy_egos=4,
-                       stage1_wall_margin=0.2),
+                       stage1_wall_margin=0.2, n_step=3),
     # A tiny run for smoke tests.
     "smoke": TrainConfig(n_sims=1, n_egos=8, n_opponents=0, hidden=(64, 64), batch_size=128,
                          buffer_size=20_000, start_steps=800, updates_per_step=1, chunk_steps=50,
