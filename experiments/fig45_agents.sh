@@ -16,13 +16,15 @@
 # start-up, the chunk in flight and the evaluations of a run that finished in time still
 # complete); the checkpoint is saved, rerun the same command to go on. OVERWRITE=1 starts the
 # whole sweep afresh: the old runs/fig45* folder is moved aside (to <folder>.replaced-<time>), not
-# deleted; rerun without OVERWRITE=1 to continue the new one.
+# deleted; rerun without OVERWRITE=1 to continue the new one. N_STEP=n: n-step critic targets (the
+# preset's 3 since 2026-12-25; N_STEP=1 reruns, or resumes, a sweep of before, docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . experiments/venv.sh .
 N=${1:-1500000}; PRESET=${2:-cpu}; SEED=${SEED:-0}
 [[ $N =~ ^[1-9][0-9]*$ ]] || { echo "fig45: total_transitions=$N: expected a positive integer (e.g. 1500000)" >&2; exit 2; }
 ROOT=runs/fig45$([ "$SEED" = 0 ] || echo "_seed$SEED")
+NSTEP=(${N_STEP:+--n-step "$N_STEP"})  # every run and fork of the sweep alike
 AT2=$((N / 3)); FORK_AT=$((2 * (N / 3)))  # where Agent2's stages 2 and 3 start (gtsjax train's split)
 AGAIN="rerun the same command$([ "${OVERWRITE:-0}" = 1 ] && echo ' without OVERWRITE=1' || true) to go on"
 # saved DIR [FIELD]: the transitions (or another integer FIELD, e.g. stage_index: the stage its
@@ -44,7 +46,7 @@ except (CheckpointError, KeyError, TypeError, ValueError) as e: sys.exit(f'fig45
 fork() {
   local ow=; [ -e "$ROOT/$1" ] && ow=--overwrite  # a folder left without a checkpoint
   gtsjax train --preset "$PRESET" --curriculum "$1" --total-steps "$N" --seed "$SEED" \
-    --out "$ROOT/$1" --no-progress --fork-from "$ROOT/$2" --stop-at "$3" $ow
+    --out "$ROOT/$1" --no-progress --fork-from "$ROOT/$2" --stop-at "$3" $ow ${NSTEP[@]+"${NSTEP[@]}"}
 }
 END=
 if [ -n "${MINUTES:-}" ]; then
@@ -73,7 +75,7 @@ train() {
     limit=(--minutes "$left")
   fi
   gtsjax train --preset "$PRESET" --curriculum "$agent" --total-steps "$N" --seed "$SEED" \
-    --out "$out" --no-progress $mode ${limit[@]+"${limit[@]}"} "$@"
+    --out "$out" --no-progress $mode ${limit[@]+"${limit[@]}"} ${NSTEP[@]+"${NSTEP[@]}"} "$@"
   got=$(saved "$out")
   if [ "$got" -lt "$target" ]; then
     echo "fig45: $agent stopped at $got of $target transitions; $AGAIN"; exit 0

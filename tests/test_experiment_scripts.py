@@ -243,6 +243,7 @@ if a[0] == "train":
     save(out / "checkpoint.safetensors", {{"x": np.zeros(1)}},
          metadata={{"transitions": t, "stage_index": stage, "config": {{"chunk_steps": 30, "n_sims": 1, "n_egos": 1}}}})
     call = f"train {{opt('--curriculum')}} {{t}}" + (f" fork {{Path(fork).name}}" if fork else "") + (" resume" if "--resume" in a else "")
+    call += f" n-step {{opt('--n-step')}}" if "--n-step" in a else ""
 else:
     call = f"eval {{Path(a[1]).name}} {{opt('--scenario')}}"
     print("{{}}")
@@ -300,6 +301,23 @@ def test_fig45_sweep_forks_agent2_from_agent1_and_agent3_from_agent2_and_runs_ea
 
     shutil.rmtree(tmp_path / "runs" / "fig45_seed1" / "agent3")
     assert _fig45(tmp_path, "300") == ["train agent3 300", "eval agent3 A", "eval agent3 B", "summary", "summary"]
+
+
+def test_fig45_n_step_reaches_every_run_and_fork_of_the_sweep(tmp_path):
+    # N_STEP=1 reruns (or resumes) a sweep of the one-step preset: forks must match their source.
+    _fig45_sandbox(tmp_path)
+    calls = _fig45(tmp_path, "300", N_STEP="1")
+    trains = [c for c in calls if c.startswith("train")]
+    assert len(trains) == 7 and all(c.endswith(" n-step 1") for c in trains), calls  # 2 forks, 5 trainings
+    assert "train agent3 210 fork agent2 n-step 1" in trains
+
+
+def test_paper_experiment_scripts_pass_n_step_to_every_training_run():
+    import re
+
+    for name in ("fig3_curriculum.sh", "table2_time_trial.sh"):
+        lines = [ln for ln in (ROOT / "experiments" / name).read_text().splitlines() if re.match(r"\s*gtsjax train", ln)]
+        assert lines and all('${N_STEP:+--n-step "$N_STEP"}' in ln for ln in lines), (name, lines)
 
 
 def test_fig45_summary_of_several_seeds_pools_their_runs(tmp_path, capsys):
