@@ -171,6 +171,9 @@ def test_per_action_temperatures_train_log_and_resume(tmp_path):
     # ... and another physics substep count is one of those options
     with pytest.raises(checkpoint.CheckpointError, match=r"\(substeps: saved 5, given 10\)"):
         train(dataclasses.replace(cfg, substeps=10), track, tmp_path, resume=True, progress=False, log=lambda *a: None)
+    # ... and so is a one-step run resumed with 3-step targets (a cpu-preset run of before 2026-12-25)
+    with pytest.raises(checkpoint.CheckpointError, match=r"\(n_step: saved 1, given 3\)"):
+        train(dataclasses.replace(cfg, n_step=3), track, tmp_path, resume=True, progress=False, log=lambda *a: None)
 
 
 @pytest.mark.parametrize("argv, msg", [
