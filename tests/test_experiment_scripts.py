@@ -278,7 +278,8 @@ def _fig45(root, *args, rc=0, **env):
     calls.unlink(missing_ok=True)
     res = subprocess.run(["bash", str(root / "experiments" / "fig45_agents.sh"), *args], cwd=root,
                          capture_output=True, text=True,
-                         env={**os.environ, "CALLS": str(calls), "SEED": "1", **env})
+                         env={**{k: v for k, v in os.environ.items() if k != "N_STEP"}, "CALLS": str(calls),
+                              "SEED": "1", **env})
     assert res.returncode == rc, res.stderr
     return calls.read_text().splitlines()
 
@@ -306,10 +307,10 @@ def test_fig45_sweep_forks_agent2_from_agent1_and_agent3_from_agent2_and_runs_ea
 def test_fig45_n_step_reaches_every_run_and_fork_of_the_sweep(tmp_path):
     # N_STEP=1 reruns (or resumes) a sweep of the one-step preset: forks must match their source.
     _fig45_sandbox(tmp_path)
-    calls = _fig45(tmp_path, "300", N_STEP="1")
+    calls = _fig45(tmp_path, "300", N_STEP="2")
     trains = [c for c in calls if c.startswith("train")]
-    assert len(trains) == 7 and all(c.endswith(" n-step 1") for c in trains), calls  # 2 forks, 5 trainings
-    assert "train agent3 210 fork agent2 n-step 1" in trains
+    assert len(trains) == 7 and all(c.endswith(" n-step 2") for c in trains), calls  # 2 forks, 5 trainings
+    assert "train agent3 210 fork agent2 n-step 2" in trains
 
 
 def test_paper_experiment_scripts_pass_n_step_to_every_training_run():

@@ -8,9 +8,13 @@ Prints one JSON line: the library's path, 6 timed chunks after 3 warm-up chunks,
 Run the versions alternately, several processes each (this host's speed drifts by 2x), and
 compare medians of the per-process medians. `--scheduler-off` compiles the chunk's program
 alone with XLA's concurrency-optimised scheduler off (`jax.jit(compiler_options=)`).
+The preset is each checkout's own: since b415ebb (2026-12-25) it has 3-step targets, before it
+one step, so an A/B across that commit needs `--n-step 1` (or 3) to time the same work (a
+checkout before a66da86 has no n-step targets at all).
 """
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -26,9 +30,10 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--scheduler-off", action="store_true")
 ap.add_argument("--warmup", type=int, default=3)
 ap.add_argument("--chunks", type=int, default=6)
+ap.add_argument("--n-step", type=int, default=None, help="override the checkout's preset n_step")
 a = ap.parse_args()
 
-cfg = PRESETS["cpu"]
+cfg = PRESETS["cpu"] if a.n_step is None else dataclasses.replace(PRESETS["cpu"], n_step=a.n_step)
 track = get_track("expressway")
 env = make_env(cfg, track)
 tr = Trainer(cfg, env)
