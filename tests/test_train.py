@@ -488,15 +488,20 @@ def test_wall_friction_and_substeps_reach_training_its_evaluations_and_gtsjax_ev
         time_trial_params(None, None, 10, params=object(), vehicle=cfg.vehicle())
 
 
+def _train_args(*argv):
+    """`gtsjax train`'s parsed arguments (every option at its default unless argv sets it), so a
+    test that edits a few of them keeps working when an option is added."""
+    from gtsjax.cli import build_parser
+
+    return build_parser().parse_args(["train", "--out", "x", *argv])
+
+
 def test_target_entropy_reaches_the_sac_temperature_loss():
     from argparse import Namespace
 
     from gtsjax.rl.cli import _cfg
 
-    args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
-                     target_entropy=-4.0, lr_end=None, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None,
-                     n_step=None)
+    args = _train_args("--target-entropy=-4")
     cfg = _cfg(args)
     assert cfg.target_entropy == -4.0 and cfg.learner_config().target_entropy == -4.0
     # unset: the preset's (cpu: -4); the paper preset leaves SAC's usual -act_dim
@@ -507,9 +512,7 @@ def test_target_entropy_reaches_the_sac_temperature_loss():
     per = _cfg(Namespace(**{**vars(args), "target_entropy": "-2.5,-1.5"})).learner_config()
     assert per.target_entropy == (-2.5, -1.5)
     # through argparse, in the '=' form the help asks for
-    from gtsjax.cli import build_parser
-    parsed = build_parser().parse_args(["train", "--out", "x", "--target-entropy=-2.5,-1.5"])
-    assert _cfg(parsed).learner_config().target_entropy == (-2.5, -1.5)
+    assert _cfg(_train_args("--target-entropy=-2.5,-1.5")).learner_config().target_entropy == (-2.5, -1.5)
 
 
 def test_matmul_dtype_option_reaches_the_learner_and_defaults_to_float32():
@@ -535,10 +538,7 @@ def test_lr_end_decays_over_the_updates_of_the_total_steps():
 
     from gtsjax.rl.cli import _cfg
 
-    args = Namespace(preset="cpu", algo=None, seed=None, total_steps=None, curriculum="none",
-                     target_entropy=None, lr_end=1e-4, greedy_egos=None,
-                     wall_friction=None, wall_margin=None, matmul_dtype=None, substeps=None, batch_size=None,
-                     n_step=None)
+    args = _train_args("--lr-end", "1e-4")
     cfg = _cfg(args)
     lc = cfg.learner_config()
     # cpu preset: (2,000,000 - 8,000) transitions / 16 cars * 2 updates per world step
