@@ -16,7 +16,7 @@
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder
-# (default runs/learning); SEQUENTIAL=1 runs the seeds one after another, each alone on the
+# (default runs/learning); SNAPSHOTS=1 keeps the policy of every training evaluation (--keep-snapshots); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once); OVERWRITE=1 replaces runs already in $OUT (otherwise refused).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,7 +39,7 @@ for s in $SEEDS; do
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
     ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} ${BATCH:+--batch-size "$BATCH"} ${TOTAL_STEPS:+--total-steps "$TOTAL_STEPS"} ${N_STEP:+--n-step "$N_STEP"} \
-    --minutes "$MIN" --no-progress $OW > "$OUT/seed$s.log" 2>&1 &
+    $([ "${SNAPSHOTS:-0}" = 1 ] && echo --keep-snapshots || true) --minutes "$MIN" --no-progress $OW > "$OUT/seed$s.log" 2>&1 &
   if [ -n "${SEQUENTIAL:-}" ]; then wait $! || failed=1; else pids="${pids:-} $!"; fi
 done
 # A failed run (e.g. its folder already held one) must not let the old run's files be evaluated.

@@ -283,6 +283,42 @@ def test_the_fastest_clean_training_lap_keeps_its_policy(tmp_path, monkeypatch):
     assert max(diffs) > 0  # the snapshot is chunk 3's actor, not the final one
 
 
+def test_keep_snapshots_writes_the_policy_of_every_evaluation_in_training_order(tmp_path, monkeypatch):
+    import gtsjax.rl.loop as loop
+    from gtsjax.rl.policy import load_policy
+    from gtsjax.track import get_track
+
+    laps = iter([95.0, 94.0, 93.0, 92.0])
+
+    def fake_eval(track, apply, pparams, **kw):
+        return {"lap_time_s": next(laps), "best_lap_wall_contact_s": 0.0, "best_clean_lap_s": None}
+
+    monkeypatch.setattr(loop, "time_trial", fake_eval)
+    cfg, track = dataclasses.replace(TINY, eval_every_chunks=2), get_track("procedural:1")
+    kw = dict(progress=False, log=lambda *a: None)
+    loop.train(cfg, track, tmp_path / "plain", max_chunks=4, **kw)
+    assert not (tmp_path / "plain" / loop.SNAPSHOTS).exists()  # off by default
+    laps = iter([95.0, 94.0])
+    loop.train(cfg, track, tmp_path / "kept", max_chunks=4, keep_snapshots=True, **kw)
+    n = TINY.chunk_steps * TINY.n_groups  # transitions per chunk
+    files = sorted((tmp_path / "kept" / loop.SNAPSHOTS).iterdir())
+    assert [f.name for f in files] == [loop.snapshot_name(2 * n), loop.snapshot_name(4 * n)]
+    assert [checkpoint.read_metadata(f)["eval"]["lap_time_s"] for f in files] == [95.0, 94.0]
+    assert [checkpoint.read_metadata(f)["transitions"] for f in files] == [2 * n, 4 * n]
+    first, last = (load_policy(f)[1] for f in files)  # each loads as a policy file
+    _, final, _ = load_policy(tmp_path / "kept")
+    _, plain, _ = load_policy(tmp_path / "plain")
+    for a, b, c, d in zip(*(jax.tree_util.tree_leaves(p["actor"]) for p in (last, final, plain, first))):
+        np.testing.assert_array_equal(a, b)  # the last evaluation's is the final policy
+        np.testing.assert_array_equal(b, c)  # keeping snapshots changed nothing in the training
+    assert any(float(np.abs(np.asarray(a) - np.asarray(d)).max()) > 0 for a, d in
+               zip(jax.tree_util.tree_leaves(last["actor"]), jax.tree_util.tree_leaves(first["actor"])))
+    # --overwrite removes the replaced run's snapshots with its other files
+    laps = iter([95.0])
+    loop.train(cfg, track, tmp_path / "kept", max_chunks=2, overwrite=True, **kw)
+    assert not (tmp_path / "kept" / loop.SNAPSHOTS).exists()
+
+
 def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_resume(tmp_path, monkeypatch):
     import gtsjax.rl.loop as loop
     from gtsjax.track import get_track
@@ -834,3 +870,14 @@ def test_a_folder_whose_filesystem_refuses_flock_trains_unlocked_with_a_warning(
     with loop._run_lock(tmp_path / "run", said.append) as locked:
         assert locked is False
     assert len(said) == 1 and "No locks available" in said[0] and "nothing stops a second process" in said[0]
+
+
+def test_keep_snapshots_option_reaches_train_and_is_off_by_default(monkeypatch):
+    import gtsjax.rl.loop as loop
+    from gtsjax.rl.cli import cmd_train
+
+    seen = []
+    monkeypatch.setattr(loop, "train", lambda *a, **kw: seen.append(kw["keep_snapshots"]) or {})
+    cmd_train(_train_args("--track", "procedural:1"))
+    cmd_train(_train_args("--track", "procedural:1", "--keep-snapshots"))
+    assert seen == [False, True]

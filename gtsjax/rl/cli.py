@@ -64,6 +64,9 @@ def register(sub):
     t.add_argument("--substeps", type=int, default=None, metavar="N",
                    help="physics substeps per 0.1 s step (default: the env's, 5); runs saved before "
                         "the option existed ran 10, so --resume of one needs --substeps 10")
+    t.add_argument("--keep-snapshots", action="store_true",
+                   help="also write the policy of every training evaluation to DIR/snapshots/ "
+                        "(~0.3 MB each; changes nothing in the training)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 
@@ -239,7 +242,7 @@ def cmd_train(args):
         raise UserError("--resume continues the run in --out and --fork-from starts a new one: give one")
     summary = train(cfg, track, args.out, stages=stages, resume=args.resume, track_spec=spec,
                     overwrite=args.overwrite, stop_at=args.stop_at, fork_from=args.fork_from,
-                    progress=not args.no_progress,
+                    progress=not args.no_progress, keep_snapshots=args.keep_snapshots,
                     time_limit_s=None if args.minutes is None else 60.0 * args.minutes)
     print(json.dumps(summary))
 

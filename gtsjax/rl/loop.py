@@ -10,6 +10,9 @@ Run directory layout:
                        without wall contact so far (written when one is found; `gtsjax eval
                        DIR/policy_best_clean.safetensors` re-evaluates it)
   eval.json            the last evaluation
+  snapshots/           with `keep_snapshots`: the policy at every training evaluation,
+                       `policy_<transitions, 10 digits>.safetensors`, each with that evaluation in
+                       its metadata (`gtsjax eval FILE` re-evaluates one)
 
 A run can also start from another run's checkpoint (`fork_from`) when its own stages would have
 run every chunk that run ran (`_check_fork_stages`): Agent2 forked from Agent1 within their
@@ -48,6 +51,7 @@ from gtsjax.rl.train import LEGACY_SUBSTEPS, TrainConfig, Trainer, TrainState, m
 
 CKPT = "checkpoint.safetensors"
 BEST_CLEAN = "policy_best_clean.safetensors"
+SNAPSHOTS = "snapshots"
 
 
 def _jsonable(x):
@@ -144,7 +148,7 @@ def _remove_stale_temporaries(out: Path, min_age_s: float = 600.0) -> None:
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
           max_chunks: int | None = None, log=print, time_limit_s: float | None = None,
           track_spec: str | None = None, overwrite: bool = False, stop_at: int | None = None,
-          fork_from=None) -> dict:
+          fork_from=None, keep_snapshots: bool = False) -> dict:
     """Train per `stages` (default: one racing stage of cfg.total_steps) and return a summary.
 
     `max_chunks` stops early (tests, resume checks); `time_limit_s` stops after that much
@@ -154,7 +158,8 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     same config and track, the same stages before the one its last chunk ran with, that one
     perhaps of another length that still holds that chunk (later ones may differ); its metrics,
     TensorBoard events and best clean policy up to the checkpoint are copied, its clock carried
-    on, and the fork saved at once.
+    on, and the fork saved at once. `keep_snapshots` writes the policy of every training
+    evaluation to DIR/snapshots/ (it changes nothing in the training; a fork's start there).
     A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
     (and nothing else) once the new run is set up. One process at a time trains in a folder
@@ -176,12 +181,13 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
         if locked:
             _remove_stale_temporaries(out)
         return _train(cfg, track, out, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-                      overwrite, stop_at, src, src_lock.close)
+                      overwrite, stop_at, src, src_lock.close, keep_snapshots)
 
 
 def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, time_limit_s, track_spec,
-           overwrite, stop_at=None, src: Path | None = None, release_src=lambda: None) -> dict:
-    held = [f for f in (*RUN_FILES, "tb") if (out / f).exists()]
+           overwrite, stop_at=None, src: Path | None = None, release_src=lambda: None,
+           keep_snapshots: bool = False) -> dict:
+    held = [f for f in (*RUN_FILES, "tb", SNAPSHOTS) if (out / f).exists()]
     if held and not resume and not overwrite:
         raise checkpoint.CheckpointError(
             f"{out}: holds a training run ({', '.join(held)}); pass --resume to continue it, "
@@ -271,6 +277,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         for f in RUN_FILES:
             (out / f).unlink(missing_ok=True)
         shutil.rmtree(out / "tb", ignore_errors=True)
+        shutil.rmtree(out / SNAPSHOTS, ignore_errors=True)
     if forked:
         # The source's history up to the checkpoint: its TensorBoard events (the writer below
         # purges what came after) and the best clean policy its summary claims, if any.
@@ -340,7 +347,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 log(f"curriculum: stage {stages[i].name} from {int(ts.transitions)} transitions")
             t0 = time.perf_counter()
             upd0 = int(ts.learner.step)
-            new_best = False
+            new_best = evaluated = False
             ts, m = trainer.run_chunk(ts, params)
             m = {k: float(v) for k, v in m.items()}
             m["skipped_updates"] = int(ts.learner.n_skipped_updates)
@@ -354,6 +361,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             if cfg.eval_every_chunks and int(ts.chunk) % cfg.eval_every_chunks == 0:
                 last_eval = time_trial(track, policy_apply, _pparams(ts), n_cars=2, laps=2.2,
                                        vehicle=cfg.vehicle(), substeps=cfg.substeps)
+                evaluated = True
                 row["eval_lap_s"] = last_eval["lap_time_s"]
                 row["eval_wall_s"] = last_eval["best_lap_wall_contact_s"]
                 row["eval_clean_lap_s"] = last_eval["best_clean_lap_s"]
@@ -398,6 +406,8 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                     # the checkpoint whose summary claims it, so that a stop between the two saves
                     # leaves the checkpoint's own actor to rewrite it from (_repair_best_clean).
                     _save_best_clean(out, ts, _run_meta(meta, ts, saved_elapsed), best_clean_eval)
+                if keep_snapshots and evaluated:
+                    _save_snapshot(out, ts, _run_meta(meta, ts, saved_elapsed), last_eval)
             if stop:
                 break
     finally:
@@ -466,6 +476,18 @@ def _check_fork_stages(src_ckpt: Path, prev: dict, given: list, per_chunk: int) 
 
 def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
     save_policy(out, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev), name=BEST_CLEAN)
+
+
+def snapshot_name(transitions: int) -> str:
+    """File name, in DIR/snapshots/, of the policy evaluated after `transitions` transitions
+    (zero-padded, so that names sort in training order)."""
+    return f"policy_{int(transitions):010d}.safetensors"
+
+
+def _save_snapshot(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
+    (out / SNAPSHOTS).mkdir(exist_ok=True)
+    save_policy(out / SNAPSHOTS, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev),
+                name=snapshot_name(int(ts.transitions)))
 
 
 def _repair_best_clean(out: Path, ts: TrainState, summary: dict, ev, run_meta: dict, log=print) -> None:
