@@ -80,6 +80,15 @@ def register(sub):
     e.add_argument("--json", action="store_true")
     e.set_defaults(fn=cmd_eval)
 
+    a = sub.add_parser("average", help="average the actor parameters of a run's policy snapshots "
+                                       "(train --keep-snapshots) into one policy file")
+    a.add_argument("paths", nargs="+", metavar="PATH",
+                   help="a run directory (its snapshots/), a snapshots folder, or policy files")
+    a.add_argument("--last", type=int, default=None, metavar="K",
+                   help="average the K newest (by name: training order) of the files found (default: all)")
+    a.add_argument("--out", required=True, help="the policy file to write (refused if it exists)")
+    a.set_defaults(fn=cmd_average)
+
 
 def _track_args(p, default):
     g = p.add_mutually_exclusive_group()
@@ -292,6 +301,43 @@ def evaluate_overtaking(run_dir, scenario: str, runs: int = 10, track=None) -> d
     params = params.replace(scenario=params.scenario.replace(ego_speed=jnp.full(2, 20.0, jnp.float32)))
     res = overtaking(apply, pparams, params, env, steps=3000)
     return {"summary": overtaking_summary(res["runs"], scenario), **res}
+
+
+def snapshot_files(paths) -> list:
+    """The policy files `gtsjax average` reads from `paths` (run directories' snapshots/, snapshot
+    folders, or files), each folder's in name order."""
+    from pathlib import Path
+
+    from gtsjax.cli import UserError
+    from gtsjax.rl.loop import SNAPSHOTS
+
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            d = p / SNAPSHOTS if (p / SNAPSHOTS).is_dir() else p
+            found = sorted(d.glob("*.safetensors"))
+            if not found:
+                raise UserError(f"{d}: no policy files (*.safetensors) here; train with --keep-snapshots")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise UserError(f"{p}: no such file or folder")
+    return files
+
+
+def cmd_average(args):
+    from gtsjax.cli import UserError
+    from gtsjax.rl.policy import average_policies
+
+    files = snapshot_files(args.paths)
+    if args.last is not None:
+        if not 1 <= args.last <= len(files):
+            raise UserError(f"--last {args.last}: expected 1 to {len(files)}, the files found")
+        files = files[-args.last:]
+    meta = average_policies(files, args.out)
+    print(json.dumps({"out": args.out, "averaged_from": meta["averaged_from"],
+                      "transitions": meta.get("transitions")}))
 
 
 def cmd_eval(args):

@@ -80,6 +80,45 @@ def _check_meta(path, meta) -> None:
             bad("config.wall_friction", mu, "null or a finite number >= 0")
 
 
+def average_policies(paths, out) -> dict:
+    """Writes to `out` the policy whose actor parameters are the mean of the policies in `paths`
+    (snapshots of one run: the same algo, sizes, config and track, and the same observation
+    normaliser, which is fitted once per run and shared); returns its metadata: the newest
+    policy's (by `transitions`) without its `eval`, plus `averaged_from` (each file's name and
+    transitions, in the given order). One CheckpointError names the file and the field that
+    differs. `out` is written atomically and never replaced (a new name each time)."""
+    import numpy as np
+
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise checkpoint.CheckpointError("average: no policy files given")
+    out = Path(out)
+    if out.exists():
+        raise checkpoint.CheckpointError(f"{out}: exists; choose a new --out (nothing was written)")
+    loaded = [load_policy(p)[1:] for p in paths]
+    (tree0, meta0), p0 = loaded[0], paths[0]
+    for p, (tree, meta) in zip(paths[1:], loaded[1:]):
+        for field in ("algo", "hidden", "action_scale", "track", "config"):
+            if meta.get(field) != meta0.get(field):
+                raise checkpoint.CheckpointError(
+                    f"{p}: metadata field {field!r} is {meta.get(field)!r}; expected {meta0.get(field)!r} "
+                    f"as in {p0} (only snapshots of one run average)")
+        for a, b in zip(jax.tree_util.tree_leaves(tree["norm"]), jax.tree_util.tree_leaves(tree0["norm"])):
+            if not np.array_equal(np.asarray(a), np.asarray(b)):
+                raise checkpoint.CheckpointError(
+                    f"{p}: its observation normaliser differs from {p0}'s (only snapshots of one run average)")
+    # float64 sums, so the mean does not depend on the order of the files
+    actor = jax.tree_util.tree_map(
+        lambda *xs: (np.sum([np.asarray(x, np.float64) for x in xs], axis=0) / len(xs)).astype(np.float32),
+        *[t["actor"] for t, _ in loaded])
+    newest = max(range(len(paths)), key=lambda i: loaded[i][1].get("transitions") or 0)
+    meta = {k: v for k, v in loaded[newest][1].items() if k != "eval"}
+    meta["averaged_from"] = [{"file": p.name, "transitions": m.get("transitions")}
+                             for p, (_, m) in zip(paths, loaded)]
+    save_policy(out.parent, actor, tree0["norm"], meta, name=out.name)
+    return meta
+
+
 _APPLY_CACHE: dict = {}
 
 
