@@ -16,7 +16,7 @@
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder
-# (default runs/learning); SNAPSHOTS=1 keeps the policy of every training evaluation (--keep-snapshots); SEQUENTIAL=1 runs the seeds one after another, each alone on the
+# (default runs/learning); SNAPSHOTS=1 keeps the policy of every training evaluation (--keep-snapshots) and evaluates the mean of the last 10 (seedN.avg.eval.json); SEQUENTIAL=1 runs the seeds one after another, each alone on the
 # machine (default: all at once); OVERWRITE=1 replaces runs already in $OUT (otherwise refused).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -35,7 +35,7 @@ for s in $SEEDS; do
   fi
 done
 for s in $SEEDS; do
-  rm -f "$OUT/seed$s.eval.json" "$OUT/seed$s.best_clean.eval.json"  # the replaced run's, if any
+  rm -f "$OUT/seed$s.eval.json" "$OUT/seed$s.best_clean.eval.json" "$OUT/seed$s.avg.eval.json"  # the replaced run's, if any
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
     ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} ${BATCH:+--batch-size "$BATCH"} ${TOTAL_STEPS:+--total-steps "$TOTAL_STEPS"} ${N_STEP:+--n-step "$N_STEP"} \
@@ -53,5 +53,12 @@ for s in $SEEDS; do
   # The snapshot of the fastest clean training-evaluation lap, re-evaluated from 4 other starts.
   b="$OUT/seed$s/policy_best_clean.safetensors"
   if [ -f "$b" ]; then gtsjax eval "$b" --json > "$OUT/seed$s.best_clean.eval.json"; fi
+  # With SNAPSHOTS=1: the mean of the last 10 snapshots (as experiments/main.sh), evaluated.
+  n=$(find "$OUT/seed$s/snapshots" -name 'policy_*.safetensors' 2>/dev/null | wc -l)
+  if [ "$n" -gt 0 ]; then
+    rm -f "$OUT/seed$s/policy_avg.safetensors"
+    gtsjax average "$OUT/seed$s" --last $(( n < 10 ? n : 10 )) --out "$OUT/seed$s/policy_avg.safetensors" > /dev/null
+    gtsjax eval "$OUT/seed$s/policy_avg.safetensors" --json > "$OUT/seed$s.avg.eval.json"
+  fi
 done
 python benchmarks/summarise_learning.py "$OUT"

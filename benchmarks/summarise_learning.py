@@ -6,6 +6,9 @@ import sys
 from pathlib import Path
 
 
+EVAL_KEYS = ("lap_time_s", "best_clean_lap_s", "clean_laps", "completed_laps", "wall_contact_per_lap_s")
+
+
 def summarise(root: Path, ai_lap: float | None):
     rows = []
     for run in sorted(p for p in root.iterdir() if p.is_dir()):
@@ -20,6 +23,8 @@ def summarise(root: Path, ai_lap: float | None):
         cleans = [e[3] for e in evals if e[3]]
         ev_best = run.parent / f"{run.name}.best_clean.eval.json"
         best_clean_final = json.loads(ev_best.read_text()) if ev_best.exists() else {}
+        ev_avg = run.parent / f"{run.name}.avg.eval.json"
+        averaged = json.loads(ev_avg.read_text()) if ev_avg.exists() else {}
         ev = run.parent / f"{run.name}.eval.json"
         final = json.loads(ev.read_text()) if ev.exists() else {}
         rows.append({"run": run.name, "transitions": int(m[-1]["transitions"]) if m else 0,
@@ -30,9 +35,8 @@ def summarise(root: Path, ai_lap: float | None):
                      "clean_evals_faster_than_ai": sum(1 for c in cleans if ai_lap and c < ai_lap),
                      "best_eval_lap_s": min((e[1] for e in evals), default=None),
                      "best_eval_clean_lap_s": min(cleans, default=None),
-                     "best_clean_policy_reeval": {k: best_clean_final.get(k) for k in (
-                         "lap_time_s", "best_clean_lap_s", "clean_laps", "completed_laps",
-                         "wall_contact_per_lap_s")} if best_clean_final else None,
+                     "best_clean_policy_reeval": {k: best_clean_final.get(k) for k in EVAL_KEYS} if best_clean_final else None,
+                     "averaged_policy_eval": {k: averaged.get(k) for k in EVAL_KEYS} if averaged else None,
                      "final_lap_s": final.get("lap_time_s"),
                      "final_wall_contact_per_lap_s": final.get("wall_contact_per_lap_s"),
                      "final_best_lap_wall_contact_s": final.get("best_lap_wall_contact_s"),

@@ -9,8 +9,20 @@ MINUTES=${MINUTES:-30}
 # Stage-1 SAC (racing reward, no opponents) with the CPU preset for $MINUTES minutes of training,
 # then the evaluation: best flying lap against the built-in AI and the QSS lap. A second run into
 # the same $OUT is refused (nothing lost): OVERWRITE=1 replaces it, --resume continues it.
-gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" $OW "$@"
+# --keep-snapshots: the policy of every training evaluation, for the average below.
+AVERAGE=${AVERAGE:-10}
+gtsjax train --preset cpu --track expressway --out "$OUT" --minutes "$MINUTES" --keep-snapshots $OW "$@"
 gtsjax eval "$OUT" --json
+# The mean of the last $AVERAGE snapshots' actor parameters (fewer if the run kept fewer),
+# evaluated from the same starts: the policy to use (docs/results.md, session 34: it drove 82 %
+# of its laps clean where the final policies drove 46 %). Rewritten from the snapshots each time.
+n=$(find "$OUT/snapshots" -name 'policy_*.safetensors' 2>/dev/null | wc -l)
+if [ "$n" -gt 0 ]; then
+  k=$(( n < AVERAGE ? n : AVERAGE ))
+  rm -f "$OUT/policy_avg.safetensors"
+  gtsjax average "$OUT" --last "$k" --out "$OUT/policy_avg.safetensors" > /dev/null
+  gtsjax eval "$OUT/policy_avg.safetensors" --json
+fi
 # The snapshot of the fastest clean lap of the training evaluations (if one was driven), evaluated
 # from other starts: the policy that the learning target is about (docs/results.md).
 if [ -f "$OUT/policy_best_clean.safetensors" ]; then

@@ -1,6 +1,6 @@
 """The analysis scripts in benchmarks/: wall_contacts (where a policy touches the walls), policy_noise,
 wall_clearance and speed_gap; and the helpers of three benchmarks/experiments scripts (sac_options_256,
-sac_narrow_products_256, sac_stacked_critics_256)."""
+sac_narrow_products_256, sac_stacked_critics_256, snapshot_average)."""
 
 import importlib.util
 import json
@@ -263,3 +263,28 @@ def test_stacked_critic_variants_compute_the_twin_critics_they_replace():
     for features in (mod._features, mod._features_wide):
         got = mod._apply_features(stacked["critic"], features(stacked["critic"], obs), act)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_snapshot_average_reuses_a_matching_average_and_refuses_another(tmp_path):
+    import jax
+
+    from gtsjax.rl import networks as nets
+    from gtsjax.rl.policy import save_policy
+    from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+    def snapshot(i):
+        meta = {"algo": "sac", "hidden": [8, 8], "action_scale": [1.0, 1.0], "transitions": 1000 * i}
+        return save_policy(snaps, nets.actor_init(jax.random.key(i), OBS_DIM, 2, (8, 8)),
+                           ObsNormalizer.identity(), meta, name=f"policy_{1000 * i:010d}.safetensors")
+
+    mod = _script("snapshot_average", "benchmarks/experiments")
+    snaps = tmp_path / "snapshots"
+    snaps.mkdir()
+    files = [snapshot(i) for i in (1, 2, 3)]
+    out = mod.averaged(tmp_path, files, 2)
+    assert out.name == "policy_avg2.safetensors"
+    first = out.read_bytes()
+    assert mod.averaged(tmp_path, files, 2).read_bytes() == first  # reused, not rewritten
+    files.append(snapshot(4))  # the run went on: the newest 2 are others now
+    with pytest.raises(SystemExit, match="not the 2 newest snapshots"):
+        mod.averaged(tmp_path, files, 2)
