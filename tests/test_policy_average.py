@@ -79,6 +79,9 @@ def test_cli_average_takes_the_newest_k_of_a_runs_snapshots(tmp_path, capsys):
     assert main(["average", str(tmp_path / "run"), "--last", "4", "--out", str(tmp_path / "y")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--last 4: expected 1 to 3" in err
-    (tmp_path / "empty").mkdir()
-    assert main(["average", str(tmp_path / "empty"), "--out", str(tmp_path / "y")]) == 2
-    assert "no policy files" in capsys.readouterr().err
+    run = tmp_path / "plain_run"  # a run without snapshots: its other policy files are not taken
+    run.mkdir()
+    _snapshot(run, 5).rename(run / "policy.safetensors")
+    assert main(["average", str(run), "--out", str(tmp_path / "y")]) == 2
+    assert "no policy snapshots" in capsys.readouterr().err
+    assert main(["average", str(run / "policy.safetensors"), "--out", str(tmp_path / "y")]) == 0  # named: taken

@@ -6,8 +6,10 @@ the final policy, the uniform average of the K newest snapshots for each K of `-
 file holds that average), and, with `--singles N`, each of the N newest snapshots alone (the
 spread a single policy of the same late training has), every one evaluated as `gtsjax eval` does
 (4 cars from 4 starts, 2.2 laps each). Usage:
-  python benchmarks/experiments/snapshot_average.py RUN... [--last 5 10 20] [--singles 10] --out JSON
-Prints one line per evaluation as it finishes, then a table; writes the rows to JSON.
+  python benchmarks/experiments/snapshot_average.py RUN... [--last 5 10 20] [--singles 10] [--cars 4] --out JSON [--plot PNG]
+  python benchmarks/experiments/snapshot_average.py --from JSON --plot PNG   (the figure of saved rows)
+Prints one line per evaluation as it finishes, then a table; writes the rows to JSON; `--plot`
+draws each run's share of clean laps per policy (the singles as a box).
 """
 
 from __future__ import annotations
@@ -40,15 +42,52 @@ def averaged(run: Path, files: list[Path], k: int) -> Path:
     return out
 
 
+def plot(rows: list[dict], png) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = list(dict.fromkeys(r["run"] for r in rows))
+    labels = list(dict.fromkeys(r["policy"] for r in rows if not r["policy"].startswith("single")))
+    share = lambda r: r["clean_laps"] / r["completed_laps"] if r["completed_laps"] else 0.0
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    width = 0.8 / (len(labels) + 1)
+    for j, label in enumerate(labels):
+        ys = [next((share(r) for r in rows if r["run"] == run and r["policy"] == label), float("nan")) for run in runs]
+        ax.bar([i + j * width for i in range(len(runs))], ys, width, label=label)
+    singles = [[share(r) for r in rows if r["run"] == run and r["policy"].startswith("single")] for run in runs]
+    if any(singles):
+        pos = [i + len(labels) * width for i in range(len(runs))]
+        ax.boxplot(singles, positions=pos, widths=width * 0.9, manage_ticks=False)
+        ax.plot([], [], "k-", label=f"single snapshots ({max(len(x) for x in singles)} newest)")
+    ax.set_xticks([i + len(labels) * width / 2 for i in range(len(runs))], [Path(r).name for r in runs])
+    ax.set_ylabel("clean laps / completed laps")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(f"Final policy, averaged snapshots and single snapshots ({rows[0].get('cars', 4)} starts each)")
+    ax.legend(fontsize=8, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("runs", nargs="+", help="run directories trained with --keep-snapshots")
+    ap.add_argument("runs", nargs="*", help="run directories trained with --keep-snapshots")
     ap.add_argument("--last", type=int, nargs="*", default=[5, 10, 20], metavar="K")
     ap.add_argument("--singles", type=int, default=0, metavar="N",
                     help="also evaluate each of the N newest snapshots alone")
     ap.add_argument("--cars", type=int, default=4)
-    ap.add_argument("--out", required=True, help="JSON file for the rows")
+    ap.add_argument("--out", help="JSON file for the rows")
+    ap.add_argument("--plot", help="PNG of each run's share of clean laps per policy")
+    ap.add_argument("--from", dest="rows_from", help="plot the rows of this JSON instead of evaluating")
     args = ap.parse_args(argv)
+    if args.rows_from:
+        rows = json.loads(Path(args.rows_from).read_text())
+        if args.plot:
+            plot(rows, args.plot)
+        return rows
+    if not args.runs or not args.out:
+        ap.error("give RUN... and --out (or --from JSON --plot PNG)")
     rows = []
     for run in map(Path, args.runs):
         files = snapshot_files([run])
@@ -58,7 +97,7 @@ def main(argv=None) -> list[dict]:
         for label, path, k in todo:
             t0 = time.perf_counter()
             ev = evaluate_dir(path, cars=args.cars)
-            row = {"run": str(run), "policy": label, "file": path.name, "k": k,
+            row = {"run": str(run), "policy": label, "file": path.name, "k": k, "cars": args.cars,
                    **{f: ev.get(f) for f in FIELDS}, "eval_s": round(time.perf_counter() - t0, 1)}
             rows.append(row)
             print(json.dumps(row), flush=True)
@@ -68,6 +107,8 @@ def main(argv=None) -> list[dict]:
         clean = f"{r['clean_laps']}/{r['completed_laps']}"
         print(f"{r['run'][-40:]:<40} {r['policy']:<10} {r['lap_time_s'] or '-':>8} {clean:>6} "
               f"{r['best_clean_lap_s'] or '-':>10} {r['wall_contact_per_lap_s']:>11}")
+    if args.plot:
+        plot(rows, args.plot)
     return rows
 
 

@@ -315,9 +315,10 @@ def snapshot_files(paths) -> list:
     for p in map(Path, paths):
         if p.is_dir():
             d = p / SNAPSHOTS if (p / SNAPSHOTS).is_dir() else p
-            found = sorted(d.glob("*.safetensors"))
+            found = sorted(d.glob("policy_[0-9]*.safetensors"))  # snapshot_name's, not a run's other files
             if not found:
-                raise UserError(f"{d}: no policy files (*.safetensors) here; train with --keep-snapshots")
+                raise UserError(f"{d}: no policy snapshots (policy_<transitions>.safetensors) here; "
+                                "train with --keep-snapshots, or name policy files")
             files += found
         elif p.is_file():
             files.append(p)

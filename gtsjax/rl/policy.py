@@ -107,7 +107,7 @@ def average_policies(paths, out) -> dict:
             if not np.array_equal(np.asarray(a), np.asarray(b)):
                 raise checkpoint.CheckpointError(
                     f"{p}: its observation normaliser differs from {p0}'s (only snapshots of one run average)")
-    # float64 sums, so the mean does not depend on the order of the files
+    # Summed in float64: the order of the files cannot change the float32 mean beyond its last bit.
     actor = jax.tree_util.tree_map(
         lambda *xs: (np.sum([np.asarray(x, np.float64) for x in xs], axis=0) / len(xs)).astype(np.float32),
         *[t["actor"] for t, _ in loaded])
