@@ -265,11 +265,12 @@ def test_stacked_critic_variants_compute_the_twin_critics_they_replace():
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
-def test_snapshot_average_reuses_a_matching_average_and_refuses_another(tmp_path):
+def test_snapshot_average_writes_the_mean_of_the_k_newest_afresh_each_time(tmp_path):
     import jax
+    from safetensors.numpy import load_file
 
     from gtsjax.rl import networks as nets
-    from gtsjax.rl.policy import save_policy
+    from gtsjax.rl.policy import average_policies, save_policy
     from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
 
     def snapshot(i):
@@ -283,8 +284,14 @@ def test_snapshot_average_reuses_a_matching_average_and_refuses_another(tmp_path
     files = [snapshot(i) for i in (1, 2, 3)]
     out = mod.averaged(tmp_path, files, 2)
     assert out.name == "policy_avg2.safetensors"
-    first = out.read_bytes()
-    assert mod.averaged(tmp_path, files, 2).read_bytes() == first  # reused, not rewritten
-    files.append(snapshot(4))  # the run went on: the newest 2 are others now
-    with pytest.raises(SystemExit, match="not the 2 newest snapshots"):
-        mod.averaged(tmp_path, files, 2)
+    first = load_file(str(out))
+    files.append(snapshot(4))  # the run went on (or another run left the file): the newest 2 are others now
+    second = load_file(str(mod.averaged(tmp_path, files, 2)))
+    average_policies(files[-2:], tmp_path / "want.safetensors")
+    want = load_file(str(tmp_path / "want.safetensors"))
+    assert second.keys() == want.keys()
+    for k in want:
+        np.testing.assert_array_equal(second[k], want[k], err_msg=k)
+    assert any(not np.array_equal(first[k], second[k]) for k in want)  # not the stale file reused
+    with pytest.raises(SystemExit, match="expected counts >= 1"):
+        mod.averaged(tmp_path, files, 0)

@@ -39,6 +39,15 @@ def test_the_average_is_the_leafwise_mean_and_loads_as_a_policy(tmp_path):
     assert apply(pparams, np.zeros((2, OBS_DIM), np.float32)).shape == (2, 2)
 
 
+def test_the_average_does_not_depend_on_the_order_of_the_files(tmp_path):
+    files = [_snapshot(tmp_path, i) for i in (1, 2, 3, 4, 5)]
+    average_policies(files, tmp_path / "fwd.safetensors")
+    average_policies(files[::-1], tmp_path / "rev.safetensors")
+    a, b = load_file(str(tmp_path / "fwd.safetensors")), load_file(str(tmp_path / "rev.safetensors"))
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 def test_the_average_of_one_policy_is_that_policy_bit_for_bit(tmp_path):
     f = _snapshot(tmp_path, 4)
     average_policies([f], tmp_path / "one.safetensors")
@@ -53,8 +62,11 @@ def test_policies_of_another_run_or_normaliser_are_refused_and_nothing_is_writte
     other = tmp_path / "other"
     other.mkdir()
     b = _snapshot(other, 2, meta=dict(META, config={"seed": 1, "substeps": 5}))
-    with pytest.raises(checkpoint.CheckpointError, match=r"policy_0000002000.*'config'.*'seed': 1"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"policy_0000002000.*'config' differs.*config.seed is 1, there 0\)"):
         average_policies([a, b], tmp_path / "x.safetensors")
+    d = _snapshot(other, 4, meta=dict(META, action_scale=[2.0, 1.0]))
+    with pytest.raises(checkpoint.CheckpointError, match=r"'action_scale' differs.*is \[2.0, 1.0\], there \[1.0, 1.0\]"):
+        average_policies([a, d], tmp_path / "x.safetensors")
     c = _snapshot(other, 3, norm=ObsNormalizer.identity().replace(
         mean=ObsNormalizer.identity().mean + 1.0))
     with pytest.raises(checkpoint.CheckpointError, match="observation normaliser differs"):

@@ -317,6 +317,9 @@ def test_keep_snapshots_writes_the_policy_of_every_evaluation_in_training_order(
     laps = iter([95.0])
     loop.train(cfg, track, tmp_path / "kept", max_chunks=2, overwrite=True, **kw)
     assert not (tmp_path / "kept" / loop.SNAPSHOTS).exists()
+    (tmp_path / "only" / loop.SNAPSHOTS).mkdir(parents=True)  # a folder holding snapshots holds a run
+    with pytest.raises(checkpoint.CheckpointError, match=r"holds a training run \(snapshots\)"):
+        loop.train(cfg, track, tmp_path / "only", max_chunks=1, **kw)
 
 
 def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_resume(tmp_path, monkeypatch):

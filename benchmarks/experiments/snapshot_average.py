@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from gtsjax.rl import checkpoint
+from gtsjax.cli import UserError
 from gtsjax.rl.cli import evaluate_dir, snapshot_files
 from gtsjax.rl.policy import POLICY_FILE, average_policies
 
@@ -29,15 +29,12 @@ FIELDS = ("lap_time_s", "best_clean_lap_s", "completed_laps", "clean_laps", "wal
 
 
 def averaged(run: Path, files: list[Path], k: int) -> Path:
-    """RUN/policy_avg<k>.safetensors holding the mean of `files[-k:]` (written, or checked)."""
+    """RUN/policy_avg<k>.safetensors, written afresh with the mean of `files[-k:]` (a derived file:
+    one left by an earlier run in the same folder could hold other snapshots of the same names)."""
+    if k < 1:
+        raise SystemExit(f"snapshot_average.py: --last {k}: expected counts >= 1")
     out = run / f"policy_avg{k}.safetensors"
-    names = [f.name for f in files[-k:]]
-    if out.exists():
-        have = [e.get("file") for e in checkpoint.read_metadata(out).get("averaged_from", [])]
-        if have != names:
-            raise SystemExit(f"snapshot_average.py: {out} averages {have[:1]}...{have[-1:]}, not the "
-                             f"{k} newest snapshots; move it away")
-        return out
+    out.unlink(missing_ok=True)
     average_policies(files[-k:], out)
     return out
 
@@ -90,7 +87,10 @@ def main(argv=None) -> list[dict]:
         ap.error("give RUN... and --out (or --from JSON --plot PNG)")
     rows = []
     for run in map(Path, args.runs):
-        files = snapshot_files([run])
+        try:
+            files = snapshot_files([run])
+        except UserError as e:
+            raise SystemExit(f"snapshot_average.py: {e}") from None
         todo = [("final", run / POLICY_FILE, None)]
         todo += [(f"avg{k}", averaged(run, files, k), k) for k in args.last if k <= len(files)]
         todo += [(f"single -{i}", f, 1) for i, f in enumerate(reversed(files[-args.singles:] if args.singles else []))]
@@ -106,11 +106,12 @@ def main(argv=None) -> list[dict]:
     for r in rows:
         clean = f"{r['clean_laps']}/{r['completed_laps']}"
         print(f"{r['run'][-40:]:<40} {r['policy']:<10} {r['lap_time_s'] or '-':>8} {clean:>6} "
-              f"{r['best_clean_lap_s'] or '-':>10} {r['wall_contact_per_lap_s']:>11}")
+              f"{r['best_clean_lap_s'] or '-':>10} {r['wall_contact_per_lap_s'] if r['wall_contact_per_lap_s'] is not None else '-':>11}")
     if args.plot:
         plot(rows, args.plot)
     return rows
 
 
 if __name__ == "__main__":
-    sys.exit(main() and 0)
+    main()
+    sys.exit(0)

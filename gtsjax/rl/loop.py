@@ -103,7 +103,8 @@ def stage1_only(cfg: TrainConfig) -> Stage:
 
 
 #: What a run writes into its folder (`overwrite` removes these and nothing else).
-RUN_FILES = (CKPT, POLICY_FILE, BEST_CLEAN, "config.json", "metrics.csv", "eval.json")
+AVERAGED = "policy_avg.safetensors"  # experiments/main.sh's mean of the last snapshots (`gtsjax average`)
+RUN_FILES = (CKPT, POLICY_FILE, BEST_CLEAN, AVERAGED, "config.json", "metrics.csv", "eval.json")
 #: Locked (flock) while a process trains in the folder; an empty file, left in place.
 LOCK_FILE = ".train.lock"
 
@@ -160,7 +161,7 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     TensorBoard events and best clean policy up to the checkpoint are copied, its clock carried
     on, and the fork saved at once. `keep_snapshots` writes the policy of every training
     evaluation to DIR/snapshots/ (it changes nothing in the training; a fork's start there).
-    A folder that already holds a run (any of `RUN_FILES` or tb/) is neither resumed nor
+    A folder that already holds a run (any of `RUN_FILES`, tb/ or snapshots/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
     (and nothing else) once the new run is set up. One process at a time trains in a folder
     (`LOCK_FILE`); temporary files a killed run left there are removed.
@@ -399,6 +400,10 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                 # The clock as of now, this chunk's evaluation included: a resumed run then counts
                 # the time a straight run would have (the row above was stamped before it).
                 saved_elapsed = elapsed0 + time.perf_counter() - t_start
+                if keep_snapshots and evaluated:
+                    # Before the checkpoint: a stop between the two re-runs this chunk on resume,
+                    # which writes the same snapshot again (after it, the snapshot would be lost).
+                    _save_snapshot(out, ts, _run_meta(meta, ts, saved_elapsed), last_eval)
                 _save(out, ts, dict(meta, summary=summary, stage_index=stage_i,
                                     best_clean_eval=best_clean_eval), saved_elapsed)
                 if new_best:
@@ -406,8 +411,6 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
                     # the checkpoint whose summary claims it, so that a stop between the two saves
                     # leaves the checkpoint's own actor to rewrite it from (_repair_best_clean).
                     _save_best_clean(out, ts, _run_meta(meta, ts, saved_elapsed), best_clean_eval)
-                if keep_snapshots and evaluated:
-                    _save_snapshot(out, ts, _run_meta(meta, ts, saved_elapsed), last_eval)
             if stop:
                 break
     finally:

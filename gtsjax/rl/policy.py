@@ -99,10 +99,16 @@ def average_policies(paths, out) -> dict:
     (tree0, meta0), p0 = loaded[0], paths[0]
     for p, (tree, meta) in zip(paths[1:], loaded[1:]):
         for field in ("algo", "hidden", "action_scale", "track", "config"):
-            if meta.get(field) != meta0.get(field):
+            a, b = meta.get(field), meta0.get(field)
+            if a != b:
+                if isinstance(a, dict) and isinstance(b, dict):  # name the keys, not two whole configs
+                    said = ", ".join(f"{field}.{k} is {a.get(k)!r}, there {b.get(k)!r}"
+                                     for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k))
+                else:
+                    said = f"{field} is {a!r}, there {b!r}"
                 raise checkpoint.CheckpointError(
-                    f"{p}: metadata field {field!r} is {meta.get(field)!r}; expected {meta0.get(field)!r} "
-                    f"as in {p0} (only snapshots of one run average)")
+                    f"{p}: metadata field {field!r} differs from {p0} ({said}): only snapshots of "
+                    "one run average")
         for a, b in zip(jax.tree_util.tree_leaves(tree["norm"]), jax.tree_util.tree_leaves(tree0["norm"])):
             if not np.array_equal(np.asarray(a), np.asarray(b)):
                 raise checkpoint.CheckpointError(
