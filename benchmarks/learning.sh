@@ -54,14 +54,7 @@ for s in $SEEDS; do
   b="$OUT/seed$s/policy_best_clean.safetensors"
   if [ -f "$b" ]; then gtsjax eval "$b" --json > "$OUT/seed$s.best_clean.eval.json"; fi
   # With SNAPSHOTS=1: the mean of the last 10 snapshots (as experiments/main.sh), evaluated.
-  shopt -s nullglob
-  snaps=("$OUT/seed$s"/snapshots/policy_[0-9]*.safetensors)
-  shopt -u nullglob
-  n=${#snaps[@]}
-  if [ "$n" -gt 0 ]; then
-    rm -f "$OUT/seed$s/policy_avg.safetensors"
-    gtsjax average "$OUT/seed$s" --last $(( n < 10 ? n : 10 )) --out "$OUT/seed$s/policy_avg.safetensors" > /dev/null
-    gtsjax eval "$OUT/seed$s/policy_avg.safetensors" --json > "$OUT/seed$s.avg.eval.json"
-  fi
+  avg=$(bash experiments/lib/average_snapshots.sh "$OUT/seed$s" 10)
+  if [ -n "$avg" ]; then echo "$avg" > "$OUT/seed$s.avg.eval.json"; fi
 done
 python benchmarks/summarise_learning.py "$OUT"

@@ -19,16 +19,7 @@ gtsjax eval "$OUT" --json
 # evaluated from the same starts: the policy to use (docs/results.md, session 34: from 16 starts
 # it drove 85 % of its laps clean where the final policies drove 40 %). Rewritten each time; a
 # run without snapshots (one saved before this job kept them) skips it.
-shopt -s nullglob
-snaps=("$OUT"/snapshots/policy_[0-9]*.safetensors)
-shopt -u nullglob
-n=${#snaps[@]}
-if [ "$n" -gt 0 ]; then
-  k=$(( n < AVERAGE ? n : AVERAGE ))
-  rm -f "$OUT/policy_avg.safetensors"
-  gtsjax average "$OUT" --last "$k" --out "$OUT/policy_avg.safetensors" > /dev/null
-  gtsjax eval "$OUT/policy_avg.safetensors" --json
-fi
+bash experiments/lib/average_snapshots.sh "$OUT" "$AVERAGE"
 # The snapshot of the fastest clean lap of the training evaluations (if one was driven), evaluated
 # from other starts: the policy that the learning target is about (docs/results.md).
 if [ -f "$OUT/policy_best_clean.safetensors" ]; then

@@ -643,3 +643,35 @@ def test_pairing_table_prints_a_correlation_that_rounds_to_zero_without_a_minus_
         _write_eval(tmp_path / seed, "agent2", "A", [_run(100.0, 1.0, 0.5, w) for w in (1.0, -1.0, -1.0, 0.99)])
     _load("summarise").main(["fig45", "--pairing", "--resamples", "5", str(tmp_path / "s0"), str(tmp_path / "s1")])
     assert "| agent2, agent1 | A | wall contact (s) | 8 | +0.00 |" in capsys.readouterr().out
+
+
+def test_average_snapshots_script_averages_the_last_k_or_prints_nothing_without_snapshots(tmp_path):
+    # Under `set -e` an empty or missing snapshots/ once stopped benchmarks/learning.sh after one seed.
+    import os
+    import stat
+    import subprocess
+
+    script = ROOT / "experiments" / "lib" / "average_snapshots.sh"
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "gtsjax"  # records its arguments instead of averaging and evaluating
+    fake.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = eval ] && echo "{\\"ok\\": 1}" || true\n')
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "CALLS": str(tmp_path / "calls")}
+    run = tmp_path / "run"
+    run.mkdir()
+    res = subprocess.run(["bash", str(script), str(run), "10"], capture_output=True, text=True, env=env)
+    assert res.returncode == 0 and res.stdout == "" and not (tmp_path / "calls").exists()
+    (run / "snapshots").mkdir()
+    for i in (1, 2, 3):
+        (run / "snapshots" / f"policy_{i:010d}.safetensors").write_bytes(b"")
+    (run / "policy_avg.safetensors").write_bytes(b"old")
+    res = subprocess.run(["bash", str(script), str(run), "2"], capture_output=True, text=True, env=env)
+    assert res.returncode == 0 and json.loads(res.stdout) == {"ok": 1}
+    calls = (tmp_path / "calls").read_text().splitlines()
+    assert calls == [f"average {run} --last 2 --out {run}/policy_avg.safetensors",
+                     f"eval {run}/policy_avg.safetensors --json"]
+    assert not (run / "policy_avg.safetensors").exists()  # the old average removed, not reused
+    (tmp_path / "calls").unlink()
+    subprocess.run(["bash", str(script), str(run), "10"], check=True, capture_output=True, env=env)
+    assert (tmp_path / "calls").read_text().splitlines()[0].startswith(f"average {run} --last 3 ")

@@ -2,8 +2,7 @@
 
 For each run trained with `--keep-snapshots` (`SNAPSHOTS=1 bash benchmarks/learning.sh ...`):
 the final policy, the uniform average of the K newest snapshots for each K of `--last`
-(`gtsjax average RUN --last K`, written as RUN/policy_avg<K>.safetensors, or reused when the
-file holds that average), and, with `--singles N`, each of the N newest snapshots alone (the
+(`gtsjax average RUN --last K`, written afresh as RUN/policy_avg<K>.safetensors), and, with `--singles N`, each of the N newest snapshots alone (the
 spread a single policy of the same late training has), every one evaluated as `gtsjax eval` does
 (4 cars from 4 starts, 2.2 laps each). Usage:
   python benchmarks/experiments/snapshot_average.py RUN... [--last 5 10 20] [--singles 10] [--cars 4] --out JSON [--plot PNG]

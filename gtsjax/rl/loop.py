@@ -477,8 +477,13 @@ def _check_fork_stages(src_ckpt: Path, prev: dict, given: list, per_chunk: int) 
             f"{i + 1} ({saved[i].get('name')}) begins at {start}: not a checkpoint to fork from")
 
 
+def _save_evaluated_policy(folder: Path, name: str, ts: TrainState, run_meta: dict, ev: dict) -> None:
+    """The state's policy, with the evaluation it drove in its metadata (`gtsjax eval` re-checks it)."""
+    save_policy(folder, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev), name=name)
+
+
 def _save_best_clean(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
-    save_policy(out, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev), name=BEST_CLEAN)
+    _save_evaluated_policy(out, BEST_CLEAN, ts, run_meta, ev)
 
 
 def snapshot_name(transitions: int) -> str:
@@ -489,8 +494,7 @@ def snapshot_name(transitions: int) -> str:
 
 def _save_snapshot(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
     (out / SNAPSHOTS).mkdir(exist_ok=True)
-    save_policy(out / SNAPSHOTS, ts.learner.actor_params, ts.norm, dict(run_meta, eval=ev),
-                name=snapshot_name(int(ts.transitions)))
+    _save_evaluated_policy(out / SNAPSHOTS, snapshot_name(int(ts.transitions)), ts, run_meta, ev)
 
 
 def _repair_best_clean(out: Path, ts: TrainState, summary: dict, ev, run_meta: dict, log=print) -> None:
