@@ -12,7 +12,8 @@
 # WALL_MARGIN=<m> charges the wall penalty also within m metres of a wall (preset 0.2; 0: the paper's);
 # BATCH=<B> sets the transitions per gradient update (preset 256);
 # TOTAL_STEPS=<N> the transitions at which a run stops if the time has not run out (preset 2,000,000;
-# a run longer than 30 minutes needs more); N_STEP=<n> sums n rewards into each critic target (preset 3 since 2026-12-25; 1 before);
+# a run longer than 30 minutes needs more); STOP_AT=<N> stops each run (saved) after the chunk that reaches
+# N transitions (--stop-at; to retrain a run to the same bits whatever the machine's load); N_STEP=<n> sums n rewards into each critic target (preset 3 since 2026-12-25; 1 before);
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder
@@ -38,7 +39,7 @@ for s in $SEEDS; do
   rm -f "$OUT/seed$s.eval.json" "$OUT/seed$s.best_clean.eval.json" "$OUT/seed$s.avg.eval.json"  # the replaced run's, if any
   gtsjax train --preset cpu --track expressway --out "$OUT/seed$s" --seed "$s" ${C_W:+--c-w "$C_W"} ${C_W_AFTER:+--c-w-after "$C_W_AFTER"} ${TARGET_ENTROPY:+--target-entropy="$TARGET_ENTROPY"} \
     ${LR_END:+--lr-end "$LR_END"} ${GREEDY:+--greedy-egos "$GREEDY"} ${WALL_FRICTION:+--wall-friction "$WALL_FRICTION"} \
-    ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} ${BATCH:+--batch-size "$BATCH"} ${TOTAL_STEPS:+--total-steps "$TOTAL_STEPS"} ${N_STEP:+--n-step "$N_STEP"} \
+    ${WALL_MARGIN:+--wall-margin "$WALL_MARGIN"} ${MATMUL_DTYPE:+--matmul-dtype "$MATMUL_DTYPE"} ${SUBSTEPS:+--substeps "$SUBSTEPS"} ${BATCH:+--batch-size "$BATCH"} ${TOTAL_STEPS:+--total-steps "$TOTAL_STEPS"} ${STOP_AT:+--stop-at "$STOP_AT"} ${N_STEP:+--n-step "$N_STEP"} \
     $([ "${SNAPSHOTS:-0}" = 1 ] && echo --keep-snapshots || true) --minutes "$MIN" --no-progress $OW > "$OUT/seed$s.log" 2>&1 &
   if [ -n "${SEQUENTIAL:-}" ]; then wait $! || failed=1; else pids="${pids:-} $!"; fi
 done

@@ -675,3 +675,35 @@ def test_average_snapshots_script_averages_the_last_k_or_prints_nothing_without_
     (tmp_path / "calls").unlink()
     subprocess.run(["bash", str(script), str(run), "10"], check=True, capture_output=True, env=env)
     assert (tmp_path / "calls").read_text().splitlines()[0].startswith(f"average {run} --last 3 ")
+
+
+def test_learning_benchmark_passes_stop_at_and_its_other_settings_to_each_seeds_training(tmp_path):
+    # STOP_AT retrains a run to the same bits whatever the machine's load (the chunk is the unit).
+    import os
+    import shutil
+    import subprocess
+
+    for rel in ("benchmarks/learning.sh", "experiments/lib/average_snapshots.sh"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ROOT / rel, tmp_path / rel)
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "gtsjax").write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = eval ] && echo "{}" || true\n')
+    (bin_dir / "gtsjax").chmod(0o755)
+    (tmp_path / "experiments" / "venv.sh").write_text(f'export PATH="{bin_dir}:$PATH"\n')
+    (tmp_path / "benchmarks" / "summarise_learning.py").write_text("")
+
+    def trains(**env):
+        calls = tmp_path / "calls"
+        calls.unlink(missing_ok=True)
+        res = subprocess.run(["bash", "benchmarks/learning.sh", "7", "3", "5"], cwd=tmp_path, capture_output=True,
+                             text=True, env={**{k: v for k, v in os.environ.items() if k not in ("STOP_AT", "N_STEP")},
+                                             "CALLS": str(calls), "OVERWRITE": "1", "OUT": "runs/x", **env})
+        assert res.returncode == 0, res.stderr
+        return [c for c in calls.read_text().splitlines() if c.startswith("train")]
+
+    got = trains(STOP_AT="1732000", N_STEP="3", SNAPSHOTS="1", SEQUENTIAL="1")
+    assert [c.split("--seed ")[1].split()[0] for c in got] == ["3", "5"]
+    assert all("--stop-at 1732000" in c and "--n-step 3" in c and "--keep-snapshots" in c and "--minutes 7" in c
+               for c in got), got
+    assert not any("--stop-at" in c or "--keep-snapshots" in c for c in trains()), "unset: the preset's own"
