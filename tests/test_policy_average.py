@@ -97,3 +97,20 @@ def test_cli_average_takes_the_newest_k_of_a_runs_snapshots(tmp_path, capsys):
     assert main(["average", str(run), "--out", str(tmp_path / "y")]) == 2
     assert "no policy snapshots" in capsys.readouterr().err
     assert main(["average", str(run / "policy.safetensors"), "--out", str(tmp_path / "y")]) == 0  # named: taken
+
+
+def test_cli_average_refuses_a_policy_given_twice_and_writes_nothing(tmp_path, capsys):
+    # The same folder twice (or a file and its folder) once counted its snapshots double.
+    from gtsjax.cli import main
+
+    snaps = tmp_path / "run" / "snapshots"
+    snaps.mkdir(parents=True)
+    for i in (1, 2):
+        _snapshot(snaps, i)
+    out = tmp_path / "avg.safetensors"
+    assert main(["average", str(tmp_path / "run"), str(tmp_path / "run" / "snapshots"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "policy_0000001000.safetensors: given twice" in err and not out.exists()
+    assert main(["average", str(snaps / "policy_0000002000.safetensors"), str(tmp_path / "run"), "--out", str(out)]) == 2
+    assert "policy_0000002000.safetensors: given twice" in capsys.readouterr().err and not out.exists()
+    assert main(["average", str(tmp_path / "run"), "--out", str(out)]) == 0 and out.exists()

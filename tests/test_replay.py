@@ -201,3 +201,10 @@ def test_nstep_of_one_is_the_one_step_transition_with_gamma_and_bad_arguments_ar
     for n, stride in [(0, 4), (2, 0), (6, 4)]:  # (6 - 1) * 4 = 20 rows of look-ahead: no room
         with pytest.raises(ValueError, match="sample_nstep"):
             replay.sample_nstep(jax.random.key(0), st, 8, n, stride, 0.99)
+
+
+def test_add_refuses_a_batch_that_carries_a_discount_instead_of_dropping_it():
+    b = rows(0, 4)
+    with pytest.raises(ValueError, match="replay.add: batch.discount must be None"):
+        replay.add(replay.init(7, 3, 2), b.replace(discount=jnp.full((4,), 0.9, jnp.float32)))
+    assert int(replay.add(replay.init(7, 3, 2), b).size) == 4

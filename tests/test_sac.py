@@ -535,6 +535,24 @@ def test_bad_batch_shape_fails_at_trace_time():
         sac.sac_update(jax.random.key(1), s, make_batch(2, obs_dim=4), TINY)
 
 
+def test_td3_and_sac_refuse_a_discount_or_reward_that_would_broadcast_to_a_matrix():
+    # A (B, 1) field would make the (B,) target a (B, B) matrix; TD3 once took it without a check.
+    b = make_batch(2)
+    col = b.replace(discount=jnp.full((b.reward.shape[0], 1), 0.9, jnp.float32))
+    s3 = td3.td3_init(jax.random.key(0), TD3TINY, OBS, ACT)
+    with pytest.raises(ValueError, match=r"td3_update: batch.discount must be \(8,\), got \(8, 1\)"):
+        td3.td3_update(jax.random.key(1), s3, col, TD3TINY)
+    with pytest.raises(ValueError, match=r"td3_update: batch.reward must be \(8,\), got \(8, 1\)"):
+        td3.td3_update(jax.random.key(1), s3, b.replace(reward=b.reward[:, None]), TD3TINY)
+    with pytest.raises(ValueError, match=r"td3_update: batch.obs must be \(B, 3\)"):
+        td3.td3_update(jax.random.key(1), s3, make_batch(2, obs_dim=4), TD3TINY)
+    s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
+    with pytest.raises(ValueError, match=r"sac_update: batch.discount must be \(8,\), got \(8, 1\)"):
+        sac.sac_update(jax.random.key(1), s, col, TINY)
+    new, _ = td3.td3_update(jax.random.key(1), s3, b.replace(discount=jnp.full((8,), 0.9, jnp.float32)), TD3TINY)
+    assert int(new.step) == 1  # a (B,) discount goes through
+
+
 def test_act_deterministic_and_stochastic():
     s = sac.sac_init(jax.random.key(0), TINY, OBS, ACT)
     obs = jnp.asarray(np.random.default_rng(1).normal(size=(5, OBS)), jnp.float32)

@@ -322,6 +322,39 @@ def test_keep_snapshots_writes_the_policy_of_every_evaluation_in_training_order(
         loop.train(cfg, track, tmp_path / "only", max_chunks=1, **kw)
 
 
+def test_a_resumed_snapshot_keeping_run_writes_the_straight_runs_snapshots_and_drops_later_ones(tmp_path, monkeypatch):
+    import os
+    import time
+
+    import gtsjax.rl.loop as loop
+    from gtsjax.track import get_track
+
+    monkeypatch.setattr(loop, "time_trial", lambda *a, **kw: {"lap_time_s": 95.0, "best_lap_wall_contact_s": 0.0,
+                                                                "best_clean_lap_s": None})
+    cfg, track = dataclasses.replace(TINY, eval_every_chunks=1), get_track("procedural:1")
+    kw = dict(progress=False, log=lambda *a: None)
+    n = TINY.chunk_steps * TINY.n_groups
+    loop.train(cfg, track, tmp_path / "straight", max_chunks=3, keep_snapshots=True, **kw)
+    split = tmp_path / "split"
+    loop.train(cfg, track, split, max_chunks=1, keep_snapshots=True, **kw)
+    snaps = split / loop.SNAPSHOTS
+    # As if a later process had written chunk 5's snapshot and died before its checkpoint, mid-write:
+    (snaps / loop.snapshot_name(5 * n)).write_bytes(b"not this run's any more")
+    tmp = snaps / f".{loop.snapshot_name(2 * n)}.0123456789ab.tmp"
+    tmp.write_bytes(b"\0" * 10)
+    os.utime(tmp, (time.time() - 3600, time.time() - 3600))
+    said = []
+    loop.train(cfg, track, split, resume=True, max_chunks=2, progress=False, log=said.append)  # no keep flag
+    assert any("the resumed run keeps them too" in m for m in said)
+    names = [loop.snapshot_name(k * n) for k in (1, 2, 3)]
+    assert sorted(p.name for p in snaps.iterdir()) == names  # chunk 5's and the temporary gone
+    for name in names:
+        la, lb = _leaves(tmp_path / "straight" / loop.SNAPSHOTS / name), _leaves(snaps / name)
+        assert la.keys() == lb.keys() and len(la) > 4
+        for k in la:
+            np.testing.assert_array_equal(la[k], lb[k], err_msg=f"{name} {k}")
+
+
 def test_a_stop_between_the_checkpoint_and_the_best_clean_policy_is_mended_on_resume(tmp_path, monkeypatch):
     import gtsjax.rl.loop as loop
     from gtsjax.track import get_track

@@ -57,6 +57,20 @@ def bootstrap_discount(batch: Transition, gamma: float):
     return gamma if batch.discount is None else batch.discount
 
 
+def check_learner_batch(batch: Transition, obs_dim: int, act_dim: int, who: str) -> None:
+    """Raise ValueError naming the first field of `batch` that is not (B, obs_dim), (B, act_dim) or (B,).
+
+    A learner's targets broadcast: a (B, 1) reward or discount would silently make (B, B) targets.
+    """
+    if batch.obs.ndim != 2 or batch.obs.shape[1] != obs_dim:
+        raise ValueError(f"{who}: batch.obs must be (B, {obs_dim}), got {tuple(batch.obs.shape)}")
+    b = batch.obs.shape[0]
+    for name, shape in [("action", (b, act_dim)), ("reward", (b,)), ("next_obs", (b, obs_dim)),
+                        ("terminated", (b,)), ("truncated", (b,))] + ([("discount", (b,))] if batch.discount is not None else []):
+        if tuple(getattr(batch, name).shape) != shape:
+            raise ValueError(f"{who}: batch.{name} must be {shape}, got {tuple(getattr(batch, name).shape)}")
+
+
 @struct.dataclass
 class ReplayState:
     """Ring-buffer storage plus write index and fill level (see the module docstring for shapes)."""
@@ -94,6 +108,10 @@ def init(capacity: int, obs_dim: int, act_dim: int, obs_dtype=jnp.float32) -> Re
 
 
 def _check_batch(state: ReplayState, batch: Transition) -> int:
+    if batch.discount is not None:
+        # The buffer stores one-step rows; a discount given here would be dropped without a word.
+        raise ValueError("replay.add: batch.discount must be None (the buffer stores one-step transitions; "
+                         "sample_nstep computes each n-step row's discount)")
     b = batch.reward.shape[0] if batch.reward.ndim == 1 else None
     if b is None:
         raise ValueError(f"replay.add: batch.reward must have shape (B,), got {batch.reward.shape}")

@@ -324,6 +324,11 @@ def snapshot_files(paths) -> list:
             files.append(p)
         else:
             raise UserError(f"{p}: no such file or folder")
+    seen = {}
+    for f in files:  # one file twice would weigh it double in the mean without a word
+        if f.resolve() in seen:
+            raise UserError(f"{f}: given twice (also as {seen[f.resolve()]}); name each policy once")
+        seen[f.resolve()] = f
     return files
 
 

@@ -139,11 +139,13 @@ def _remove_stale_temporaries(out: Path, min_age_s: float = 600.0) -> None:
     checkpoint's is ~0.8 GB with a 1e6 buffer). Only called under the run lock; the age check
     also spares a save in flight by a process that took no lock (code from before the lock)."""
     now = time.time()
-    for name in RUN_FILES:
-        for p in out.glob(f".{name}.{'[0-9a-f]' * 12}.tmp"):  # atomic.py's names
-            with contextlib.suppress(FileNotFoundError):
-                if now - p.stat().st_mtime >= min_age_s:
-                    p.unlink()
+    hex12 = "[0-9a-f]" * 12  # atomic.py's names: .<file>.<12 hex digits>.tmp
+    stale = [p for name in RUN_FILES for p in out.glob(f".{name}.{hex12}.tmp")]
+    stale += (out / SNAPSHOTS).glob(f".policy_{'[0-9]' * 10}.safetensors.{hex12}.tmp")
+    for p in stale:
+        with contextlib.suppress(FileNotFoundError):
+            if now - p.stat().st_mtime >= min_age_s:
+                p.unlink()
 
 
 def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, progress=True,
@@ -292,6 +294,16 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
             log(f"warning: {src / BEST_CLEAN} not copied ({e})")
     if continuing:
         _repair_best_clean(out, ts, summary, best_clean_eval, _run_meta(meta, ts, elapsed0), log)
+    if resume and (out / SNAPSHOTS).is_dir():
+        # A run that kept snapshots goes on keeping them (a gap would let `gtsjax average --last K`
+        # mix policies of different ages); those of chunks after the checkpoint go, as their
+        # metrics rows do: the chunks run again and write them again (the same bits).
+        if not keep_snapshots:
+            log(f"{out / SNAPSHOTS}: this run keeps snapshots; the resumed run keeps them too")
+        keep_snapshots = True
+        for p in (out / SNAPSHOTS).glob(f"policy_{'[0-9]' * 10}.safetensors"):
+            if int(p.name[len("policy_"):-len(".safetensors")]) > int(ts.transitions):
+                p.unlink()
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
     from tensorboardX import SummaryWriter

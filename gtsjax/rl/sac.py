@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gtsjax.replay.buffer import Transition, bootstrap_discount
+from gtsjax.replay.buffer import Transition, bootstrap_discount, check_learner_batch
 from gtsjax.rl import networks as nets
 from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 
@@ -238,18 +238,12 @@ def _sac_init(key: jax.Array, config: SACConfig, obs_dim: int, act_dim: int) -> 
 def _check_batch(state: SACState, batch: Transition, config: SACConfig) -> None:
     obs_dim = state.actor_params["torso"]["layers"][0]["w"].shape[0]
     act_dim = state.actor_params["mean"]["w"].shape[1]
-    if batch.obs.ndim != 2 or batch.obs.shape[1] != obs_dim:
-        raise ValueError(f"sac_update: batch.obs must be (B, {obs_dim}), got {batch.obs.shape}")
+    check_learner_batch(batch, obs_dim, act_dim, "sac_update")
     want = _log_alpha_shape(config, act_dim)
     if tuple(state.log_alpha.shape) != want:
         # A scalar temperature with per-action targets would silently act as one summed target.
         raise ValueError(f"sac_update: state.log_alpha has shape {tuple(state.log_alpha.shape)}, config.target_entropy "
                          f"{config.target_entropy!r} needs {want}")
-    b = batch.obs.shape[0]
-    for name, shape in [("action", (b, act_dim)), ("reward", (b,)), ("next_obs", (b, obs_dim)),
-                        ("terminated", (b,)), ("truncated", (b,))] + ([("discount", (b,))] if batch.discount is not None else []):
-        if tuple(getattr(batch, name).shape) != shape:
-            raise ValueError(f"sac_update: batch.{name} must be {shape}, got {tuple(getattr(batch, name).shape)}")
 
 
 def critic_target(

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gtsjax.replay.buffer import Transition, bootstrap_discount
+from gtsjax.replay.buffer import Transition, bootstrap_discount, check_learner_batch
 from gtsjax.rl import networks as nets
 from gtsjax.rl.chunks import check_grad_chunk, grad_chunks, mean_value_and_grad
 from gtsjax.rl.sac import finite_step
@@ -111,6 +111,8 @@ def critic_target(key, target_actor_params, target_critic_params, batch: Transit
 
 
 def _td3_update(key: jax.Array, state: TD3State, batch: Transition, config: TD3Config):
+    check_learner_batch(batch, state.actor_params["torso"]["layers"][0]["w"].shape[0],
+                        state.actor_params["out"]["w"].shape[1], "td3_update")
     opt = optax.adam(config.lr)
     b, act_dim = batch.action.shape
     n = grad_chunks(b, config.grad_chunk)
