@@ -295,3 +295,47 @@ def test_snapshot_average_writes_the_mean_of_the_k_newest_afresh_each_time(tmp_p
     assert any(not np.array_equal(first[k], second[k]) for k in want)  # not the stale file reused
     with pytest.raises(SystemExit, match="expected counts >= 1"):
         mod.averaged(tmp_path, files, 0)
+
+
+def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_mean_and_finds_the_first_faster_clean_lap(tmp_path, monkeypatch):
+    import jax
+    from safetensors.numpy import load_file
+
+    from gtsjax.rl import networks as nets
+    from gtsjax.rl.policy import save_policy
+    from gtsjax.sensors.observation import OBS_DIM, ObsNormalizer
+
+    snaps = tmp_path / "run" / "snapshots"
+    snaps.mkdir(parents=True)
+    for i in (1, 2, 3, 4):
+        meta = {"algo": "sac", "hidden": [8, 8], "action_scale": [1.0, 1.0], "transitions": 1000 * i,
+                "elapsed_s": 10.0 * i}
+        save_policy(snaps, nets.actor_init(jax.random.key(i), OBS_DIM, 2, (8, 8)), ObsNormalizer.identity(), meta,
+                    name=f"policy_{1000 * i:010d}.safetensors")
+    mod = _script("snapshot_average", "benchmarks/experiments")
+    seen = []
+
+    key = "['actor']['torso']['layers'][0]['w']"
+    w = [load_file(str(f))[key].astype(np.float64) for f in sorted(snaps.iterdir())]
+
+    def fake_eval(path, cars):
+        seen.append((Path(path).name, load_file(str(path))[key]))
+        n = len(seen)
+        # the 2nd snapshot's mean (evaluation 4) and the 4th snapshot alone (evaluation 7) beat the AI cleanly
+        clean = {4: 92.0, 7: 92.5, 8: 93.5}.get(n)
+        return {"lap_time_s": 95.0, "best_clean_lap_s": clean, "completed_laps": 2, "clean_laps": int(clean is not None),
+                "wall_contact_per_lap_s": 0.0, "transitions": None, "ai_lap_time_s": 92.81}
+
+    monkeypatch.setattr(mod, "evaluate_dir", fake_eval)
+    rows = mod.main([str(tmp_path / "run"), "--running", "2", "--out", str(tmp_path / "rows.json"),
+                     "--plot", str(tmp_path / "running.png")])
+    assert [(r["policy"], r["file"][7:17], r["k"], r["elapsed_s"]) for r in rows] == [
+        (p, f"{1000 * i:010d}", k, 10.0 * i) for i in (1, 2, 3, 4) for p, k in (("single", 1), ("avg2", min(2, i)))]
+    assert [s[0] for s in seen[1::2]] == ["policy_running_avg.safetensors"] * 4
+    for i, (_, got) in enumerate(seen[1::2]):  # the mean of snapshot i and the one before it
+        np.testing.assert_allclose(got, np.mean(w[max(0, i - 1):i + 1], axis=0), rtol=1e-6)
+    first = {r["policy"]: r for r in mod.first_faster_clean(rows)}
+    assert (first["avg2"]["first_s"], first["avg2"]["faster_clean"], first["avg2"]["clean_laps"]) == (20.0, 1, 2)
+    assert (first["single"]["first_s"], first["single"]["first_transitions"], first["single"]["evaluations"]) == (40.0, 4000, 4)
+    assert (tmp_path / "running.png").stat().st_size > 10_000 and not (tmp_path / "run" / "policy_running_avg.safetensors").exists()
+    assert mod.main(["--from", str(tmp_path / "rows.json")]) == json.loads((tmp_path / "rows.json").read_text())

@@ -9,6 +9,13 @@ spread a single policy of the same late training has), every one evaluated as `g
   python benchmarks/experiments/snapshot_average.py --from JSON --plot PNG   (the figure of saved rows)
 Prints one line per evaluation as it finishes, then a table; writes the rows to JSON; `--plot`
 draws each run's share of clean laps per policy (the singles as a box).
+
+`--running K` asks when in training the average first pays: at every `--every`-th snapshot it
+evaluates (same protocol) that snapshot alone and the mean of it and the K - 1 before it (fewer
+at the start), and prints, per run, the training time (the snapshot's `elapsed_s`, the training
+clock with its evaluations) at which each first drove a clean lap faster than the AI, and how
+many of its evaluations did; `--plot` then draws both best clean laps against training time:
+  python benchmarks/experiments/snapshot_average.py RUN... --running 10 [--every 1] --out JSON [--plot PNG]
 """
 
 from __future__ import annotations
@@ -36,6 +43,71 @@ def averaged(run: Path, files: list[Path], k: int) -> Path:
     out.unlink(missing_ok=True)
     average_policies(files[-k:], out)
     return out
+
+
+def running(run: Path, files: list[Path], k: int, cars: int, every: int = 1, log=print) -> list[dict]:
+    """Rows for snapshot i = 0, every, 2 every, ...: policy "single" (files[i] alone) and "avg<k>"
+    (the mean of files[max(0, i - k + 1) : i + 1], written afresh to RUN/policy_running_avg.safetensors)."""
+    from gtsjax.rl import checkpoint
+
+    if k < 1 or every < 1:
+        raise SystemExit(f"snapshot_average.py: --running {k} --every {every}: expected counts >= 1")
+    rows, tmp = [], run / "policy_running_avg.safetensors"
+    for i in range(0, len(files), every):
+        meta = checkpoint.read_metadata(files[i])
+        tmp.unlink(missing_ok=True)
+        average_policies(files[max(0, i - k + 1):i + 1], tmp)
+        for label, path, n in (("single", files[i], 1), (f"avg{k}", tmp, min(k, i + 1))):
+            t0 = time.perf_counter()
+            ev = evaluate_dir(path, cars=cars)
+            row = {"run": str(run), "policy": label, "file": files[i].name, "k": n, "cars": cars,
+                   **{f: ev.get(f) for f in FIELDS}, "elapsed_s": meta.get("elapsed_s"),
+                   "transitions": meta.get("transitions"),  # the snapshot's (an average's is its newest's)
+                   "eval_s": round(time.perf_counter() - t0, 1)}
+            rows.append(row)
+            log(json.dumps(row))
+    tmp.unlink(missing_ok=True)
+    return rows
+
+
+def first_faster_clean(rows: list[dict]) -> list[dict]:
+    """Per run and policy of `running` rows: the training time and transitions of the first
+    evaluation whose best clean lap beat the AI's lap (None if none did), and how many did, of how many."""
+    out = []
+    for run in dict.fromkeys(r["run"] for r in rows):
+        for policy in dict.fromkeys(r["policy"] for r in rows if r["run"] == run):
+            mine = [r for r in rows if r["run"] == run and r["policy"] == policy]
+            hits = [r for r in mine if r["best_clean_lap_s"] is not None and r["best_clean_lap_s"] < r["ai_lap_time_s"]]
+            out.append({"run": run, "policy": policy, "evaluations": len(mine), "faster_clean": len(hits),
+                        "first_s": hits[0]["elapsed_s"] if hits else None,
+                        "first_transitions": hits[0]["transitions"] if hits else None,
+                        "clean_laps": sum(r["clean_laps"] for r in mine),
+                        "completed_laps": sum(r["completed_laps"] for r in mine)})
+    return out
+
+
+def plot_running(rows: list[dict], png) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = list(dict.fromkeys(r["run"] for r in rows))
+    fig, axes = plt.subplots(len(runs), 1, figsize=(7.5, 2.3 * len(runs) + 0.6), sharex=True, squeeze=False)
+    for ax, run in zip(axes[:, 0], runs):
+        for policy, style in zip(dict.fromkeys(r["policy"] for r in rows if r["run"] == run), ("o", "s")):
+            mine = [r for r in rows if r["run"] == run and r["policy"] == policy and r["best_clean_lap_s"] is not None]
+            ax.plot([r["elapsed_s"] / 60 for r in mine], [r["best_clean_lap_s"] for r in mine], style,
+                    ms=3, alpha=0.7, label=f"{policy}: best clean lap")
+        ai = next(r["ai_lap_time_s"] for r in rows if r["run"] == run)
+        ax.axhline(ai, color="k", lw=0.8, label=f"built-in AI {ai:.2f} s")
+        ax.set_ylim(ai - 2.5, ai + 3.5)
+        ax.set_ylabel(f"{Path(run).name}\nlap (s)")
+    axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[-1, 0].set_xlabel("training time (min)")
+    axes[0, 0].set_title(f"Best clean lap of each snapshot and of the running average ({rows[0].get('cars', 4)} starts)")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
 
 
 def plot(rows: list[dict], png) -> None:
@@ -66,6 +138,15 @@ def plot(rows: list[dict], png) -> None:
     fig.savefig(png, dpi=120)
 
 
+def print_first(summary: list[dict]) -> None:
+    print(f"\n{'run':<40} {'policy':<7} {'first clean lap faster than the AI':>36} {'such evals':>10} {'clean laps':>10}")
+    for r in summary:
+        first = (f"{r['first_s']:.0f} s, {r['first_transitions']:,} transitions" if r["first_s"] is not None
+                 else "none")
+        print(f"{r['run'][-40:]:<40} {r['policy']:<7} {first:>36} {r['faster_clean']:>4}/{r['evaluations']:<5} "
+              f"{r['clean_laps']:>4}/{r['completed_laps']}")
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="*", help="run directories trained with --keep-snapshots")
@@ -76,11 +157,17 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--out", help="JSON file for the rows")
     ap.add_argument("--plot", help="PNG of each run's share of clean laps per policy")
     ap.add_argument("--from", dest="rows_from", help="plot the rows of this JSON instead of evaluating")
+    ap.add_argument("--running", type=int, metavar="K",
+                    help="at every snapshot: it alone and the mean of it and the K - 1 before it")
+    ap.add_argument("--every", type=int, default=1, metavar="N", help="with --running: every N-th snapshot")
     args = ap.parse_args(argv)
     if args.rows_from:
         rows = json.loads(Path(args.rows_from).read_text())
+        is_running = any("elapsed_s" in r for r in rows)
+        if is_running:
+            print_first(first_faster_clean(rows))
         if args.plot:
-            plot(rows, args.plot)
+            (plot_running if is_running else plot)(rows, args.plot)
         return rows
     if not args.runs or not args.out:
         ap.error("give RUN... and --out (or --from JSON --plot PNG)")
@@ -90,6 +177,9 @@ def main(argv=None) -> list[dict]:
             files = snapshot_files([run])
         except UserError as e:
             raise SystemExit(f"snapshot_average.py: {e}") from None
+        if args.running is not None:
+            rows += running(run, files, args.running, args.cars, args.every, log=lambda m: print(m, flush=True))
+            continue
         todo = [("final", run / POLICY_FILE, None)]
         todo += [(f"avg{k}", averaged(run, files, k), k) for k in args.last if k <= len(files)]
         todo += [(f"single -{i}", f, 1) for i, f in enumerate(reversed(files[-args.singles:] if args.singles else []))]
@@ -101,6 +191,11 @@ def main(argv=None) -> list[dict]:
             rows.append(row)
             print(json.dumps(row), flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=1))
+    if args.running is not None:
+        print_first(first_faster_clean(rows))
+        if args.plot:
+            plot_running(rows, args.plot)
+        return rows
     print(f"\n{'run':<40} {'policy':<10} {'best lap':>8} {'clean':>6} {'best clean':>10} {'contact/lap':>11}")
     for r in rows:
         clean = f"{r['clean_laps']}/{r['completed_laps']}"
