@@ -13,7 +13,8 @@
 # BATCH=<B> sets the transitions per gradient update (preset 256);
 # TOTAL_STEPS=<N> the transitions at which a run stops if the time has not run out (preset 2,000,000;
 # a run longer than 30 minutes needs more); STOP_AT=<N> stops each run (saved) after the chunk that reaches
-# N transitions (--stop-at; to retrain a run to the same bits whatever the machine's load); N_STEP=<n> sums n rewards into each critic target (preset 3 since 2026-12-25; 1 before);
+# N transitions (--stop-at; retrains a run to the same bits whatever the machine's load, given minutes
+# enough: the time limit still applies); N_STEP=<n> sums n rewards into each critic target (preset 3 since 2026-12-25; 1 before);
 # MATMUL_DTYPE=bfloat16 runs the learner's wide products in mixed precision (preset float32);
 # WALL_FRICTION=<mu> sets the wall contact's scrape friction (the car's 0.15); SUBSTEPS=<n> the physics
 # substeps per step (the env's 5; every section of docs/results.md before session 12 ran 10); OUT=<dir> the output folder

@@ -297,7 +297,7 @@ def test_snapshot_average_writes_the_mean_of_the_k_newest_afresh_each_time(tmp_p
         mod.averaged(tmp_path, files, 0)
 
 
-def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_mean_and_finds_the_first_faster_clean_lap(tmp_path, monkeypatch):
+def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_mean_and_finds_the_first_faster_clean_lap(tmp_path, monkeypatch, capsys):
     import jax
     from safetensors.numpy import load_file
 
@@ -321,8 +321,9 @@ def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_
     def fake_eval(path, cars):
         seen.append((Path(path).name, load_file(str(path))[key]))
         n = len(seen)
-        # the 2nd snapshot's mean (evaluation 4) and the 4th snapshot alone (evaluation 7) beat the AI cleanly
-        clean = {4: 92.0, 7: 92.5, 8: 93.5}.get(n)
+        # evaluations: snapshot 1 alone (its mean of one is not evaluated again), then each snapshot
+        # alone and its mean; the 2nd snapshot's mean (3) and the 4th snapshot alone (6) beat the AI cleanly
+        clean = {3: 92.0, 6: 92.5, 7: 93.5}.get(n)
         return {"lap_time_s": 95.0, "best_clean_lap_s": clean, "completed_laps": 2, "clean_laps": int(clean is not None),
                 "wall_contact_per_lap_s": 0.0, "transitions": None, "ai_lap_time_s": 92.81}
 
@@ -331,11 +332,19 @@ def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_
                      "--plot", str(tmp_path / "running.png")])
     assert [(r["policy"], r["file"][7:17], r["k"], r["elapsed_s"]) for r in rows] == [
         (p, f"{1000 * i:010d}", k, 10.0 * i) for i in (1, 2, 3, 4) for p, k in (("single", 1), ("avg2", min(2, i)))]
-    assert [s[0] for s in seen[1::2]] == ["policy_running_avg.safetensors"] * 4
-    for i, (_, got) in enumerate(seen[1::2]):  # the mean of snapshot i and the one before it
-        np.testing.assert_allclose(got, np.mean(w[max(0, i - 1):i + 1], axis=0), rtol=1e-6)
+    assert len(seen) == 7 and [s[0] for s in seen[2::2]] == ["policy_running_avg.safetensors"] * 3
+    for i, (_, got) in zip((1, 2, 3), seen[2::2]):  # the mean of snapshot i and the one before it
+        np.testing.assert_allclose(got, np.mean(w[i - 1:i + 1], axis=0), rtol=1e-6)
     first = {r["policy"]: r for r in mod.first_faster_clean(rows)}
     assert (first["avg2"]["first_s"], first["avg2"]["faster_clean"], first["avg2"]["clean_laps"]) == (20.0, 1, 2)
     assert (first["single"]["first_s"], first["single"]["first_transitions"], first["single"]["evaluations"]) == (40.0, 4000, 4)
     assert (tmp_path / "running.png").stat().st_size > 10_000 and not (tmp_path / "run" / "policy_running_avg.safetensors").exists()
-    assert mod.main(["--from", str(tmp_path / "rows.json")]) == json.loads((tmp_path / "rows.json").read_text())
+    capsys.readouterr()
+    (tmp_path / "running.png").unlink()
+    mod.main(["--from", str(tmp_path / "rows.json"), "--plot", str(tmp_path / "running.png")])  # saved rows
+    table = capsys.readouterr().out
+    assert "20 s, 2,000 transitions" in table and "40 s, 4,000 transitions" in table
+    assert (tmp_path / "running.png").stat().st_size > 10_000
+    no_ai = [dict(r, ai_lap_time_s=None) for r in rows]  # the AI's reference lap failed: no hit, no line
+    assert [r["faster_clean"] for r in mod.first_faster_clean(no_ai)] == [0, 0]
+    mod.plot_running(no_ai, tmp_path / "no_ai.png")

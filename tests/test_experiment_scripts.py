@@ -678,10 +678,14 @@ def test_average_snapshots_script_averages_the_last_k_or_prints_nothing_without_
 
 
 def test_learning_benchmark_passes_stop_at_and_its_other_settings_to_each_seeds_training(tmp_path):
-    # STOP_AT retrains a run to the same bits whatever the machine's load (the chunk is the unit).
+    # STOP_AT retrains a run to the same bits whatever the machine's load (given minutes enough).
     import os
+    import re
     import shutil
     import subprocess
+
+    read = set(re.findall(r"\$\{([A-Z_]+)[:}]", (ROOT / "benchmarks" / "learning.sh").read_text()))
+    assert {"STOP_AT", "N_STEP", "SNAPSHOTS", "C_W"} <= read  # the settings it reads, none inherited below
 
     for rel in ("benchmarks/learning.sh", "experiments/lib/average_snapshots.sh"):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -697,7 +701,7 @@ def test_learning_benchmark_passes_stop_at_and_its_other_settings_to_each_seeds_
         calls = tmp_path / "calls"
         calls.unlink(missing_ok=True)
         res = subprocess.run(["bash", "benchmarks/learning.sh", "7", "3", "5"], cwd=tmp_path, capture_output=True,
-                             text=True, env={**{k: v for k, v in os.environ.items() if k not in ("STOP_AT", "N_STEP")},
+                             text=True, env={**{k: v for k, v in os.environ.items() if k not in read},
                                              "CALLS": str(calls), "OVERWRITE": "1", "OUT": "runs/x", **env})
         assert res.returncode == 0, res.stderr
         return [c for c in calls.read_text().splitlines() if c.startswith("train")]

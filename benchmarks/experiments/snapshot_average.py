@@ -54,15 +54,18 @@ def running(run: Path, files: list[Path], k: int, cars: int, every: int = 1, log
         raise SystemExit(f"snapshot_average.py: --running {k} --every {every}: expected counts >= 1")
     rows, tmp = [], run / "policy_running_avg.safetensors"
     for i in range(0, len(files), every):
-        meta = checkpoint.read_metadata(files[i])
-        tmp.unlink(missing_ok=True)
-        average_policies(files[max(0, i - k + 1):i + 1], tmp)
-        for label, path, n in (("single", files[i], 1), (f"avg{k}", tmp, min(k, i + 1))):
+        meta = checkpoint.read_metadata(files[i])  # its clock unrounded (eval's trained_s is rounded)
+        n = min(k, i + 1)
+        if n > 1:
+            tmp.unlink(missing_ok=True)
+            average_policies(files[i - n + 1:i + 1], tmp)
+        for label, path in (("single", files[i]), (f"avg{k}", tmp if n > 1 else None)):
             t0 = time.perf_counter()
-            ev = evaluate_dir(path, cars=cars)
-            row = {"run": str(run), "policy": label, "file": files[i].name, "k": n, "cars": cars,
-                   **{f: ev.get(f) for f in FIELDS}, "elapsed_s": meta.get("elapsed_s"),
-                   "transitions": meta.get("transitions"),  # the snapshot's (an average's is its newest's)
+            ev = evaluate_dir(path, cars=cars) if path is not None else None  # a mean of one: the single's
+            row = {"run": str(run), "policy": label, "file": files[i].name, "k": 1 if label == "single" else n,
+                   "cars": cars, **({f: ev.get(f) for f in FIELDS} if ev is not None else
+                                    {f: rows[-1][f] for f in FIELDS}),
+                   "transitions": meta.get("transitions"), "elapsed_s": meta.get("elapsed_s"),
                    "eval_s": round(time.perf_counter() - t0, 1)}
             rows.append(row)
             log(json.dumps(row))
@@ -77,7 +80,8 @@ def first_faster_clean(rows: list[dict]) -> list[dict]:
     for run in dict.fromkeys(r["run"] for r in rows):
         for policy in dict.fromkeys(r["policy"] for r in rows if r["run"] == run):
             mine = [r for r in rows if r["run"] == run and r["policy"] == policy]
-            hits = [r for r in mine if r["best_clean_lap_s"] is not None and r["best_clean_lap_s"] < r["ai_lap_time_s"]]
+            hits = [r for r in mine if r["best_clean_lap_s"] is not None and r.get("ai_lap_time_s") is not None
+                    and r["best_clean_lap_s"] < r["ai_lap_time_s"]]  # no AI lap (it failed): no hit
             out.append({"run": run, "policy": policy, "evaluations": len(mine), "faster_clean": len(hits),
                         "first_s": hits[0]["elapsed_s"] if hits else None,
                         "first_transitions": hits[0]["transitions"] if hits else None,
@@ -99,9 +103,10 @@ def plot_running(rows: list[dict], png) -> None:
             mine = [r for r in rows if r["run"] == run and r["policy"] == policy and r["best_clean_lap_s"] is not None]
             ax.plot([r["elapsed_s"] / 60 for r in mine], [r["best_clean_lap_s"] for r in mine], style,
                     ms=3, alpha=0.7, label=f"{policy}: best clean lap")
-        ai = next(r["ai_lap_time_s"] for r in rows if r["run"] == run)
-        ax.axhline(ai, color="k", lw=0.8, label=f"built-in AI {ai:.2f} s")
-        ax.set_ylim(ai - 2.5, ai + 3.5)
+        ai = next((r["ai_lap_time_s"] for r in rows if r["run"] == run and r.get("ai_lap_time_s")), None)
+        if ai is not None:
+            ax.axhline(ai, color="k", lw=0.8, label=f"built-in AI {ai:.2f} s")
+            ax.set_ylim(ai - 2.5, ai + 3.5)
         ax.set_ylabel(f"{Path(run).name}\nlap (s)")
     axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
     axes[-1, 0].set_xlabel("training time (min)")
@@ -161,6 +166,8 @@ def main(argv=None) -> list[dict]:
                     help="at every snapshot: it alone and the mean of it and the K - 1 before it")
     ap.add_argument("--every", type=int, default=1, metavar="N", help="with --running: every N-th snapshot")
     args = ap.parse_args(argv)
+    if args.running is None and args.every != 1:
+        ap.error("--every N goes with --running K")
     if args.rows_from:
         rows = json.loads(Path(args.rows_from).read_text())
         is_running = any("elapsed_s" in r for r in rows)

@@ -66,7 +66,8 @@ def register(sub):
                         "the option existed ran 10, so --resume of one needs --substeps 10")
     t.add_argument("--keep-snapshots", action="store_true",
                    help="also write the policy of every training evaluation to DIR/snapshots/ "
-                        "(~0.37 MB each at 2 x 256; changes nothing in the training)")
+                        "(~0.37 MB each at 2 x 256; changes nothing in the training); --resume of a run "
+                        "that keeps them keeps them, given or not")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(fn=cmd_train)
 

@@ -162,7 +162,8 @@ def train(cfg: TrainConfig, track, out_dir, stages=None, resume: bool = False, p
     perhaps of another length that still holds that chunk (later ones may differ); its metrics,
     TensorBoard events and best clean policy up to the checkpoint are copied, its clock carried
     on, and the fork saved at once. `keep_snapshots` writes the policy of every training
-    evaluation to DIR/snapshots/ (it changes nothing in the training; a fork's start there).
+    evaluation to DIR/snapshots/ (it changes nothing in the training; a fork's start there; a resume
+    of a run that kept them keeps them, and drops those of chunks after its checkpoint).
     A folder that already holds a run (any of `RUN_FILES`, tb/ or snapshots/) is neither resumed nor
     replaced unless asked: without `resume` it needs `overwrite`, which removes that run's files
     (and nothing else) once the new run is set up. One process at a time trains in a folder
@@ -297,7 +298,7 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
     if resume and (out / SNAPSHOTS).is_dir():
         # A run that kept snapshots goes on keeping them (a gap would let `gtsjax average --last K`
         # mix policies of different ages); those of chunks after the checkpoint go, as their
-        # metrics rows do: the chunks run again and write them again (the same bits).
+        # metrics rows do: the chunks run again and write them again (the same parameters).
         if not keep_snapshots:
             log(f"{out / SNAPSHOTS}: this run keeps snapshots; the resumed run keeps them too")
         keep_snapshots = True
