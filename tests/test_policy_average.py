@@ -114,3 +114,17 @@ def test_cli_average_refuses_a_policy_given_twice_and_writes_nothing(tmp_path, c
     assert main(["average", str(snaps / "policy_0000002000.safetensors"), str(tmp_path / "run"), "--out", str(out)]) == 2
     assert "policy_0000002000.safetensors: given twice" in capsys.readouterr().err and not out.exists()
     assert main(["average", str(tmp_path / "run"), "--out", str(out)]) == 0 and out.exists()
+
+
+def test_snapshots_name_their_track_by_geometry_so_a_respelled_track_averages_and_another_track_does_not(tmp_path):
+    # A resume given --track-file for the track it trained on by name writes the same track_hash.
+    h = {"track_hash": "ab" * 32}
+    a = _snapshot(tmp_path, 1, meta=dict(META, **h))
+    b = _snapshot(tmp_path, 2, meta=dict(META, track="tracks/procedural_1.csv", **h))
+    average_policies([a, b], tmp_path / "ok.safetensors")
+    c = _snapshot(tmp_path, 3, meta=dict(META, track_hash="cd" * 32))
+    with pytest.raises(checkpoint.CheckpointError, match=r"policy_0000003000.*'track_hash' differs"):
+        average_policies([a, c], tmp_path / "x.safetensors")
+    d = _snapshot(tmp_path, 4, meta=dict(META, track="expressway"))  # no hashes (hand-made files): by name
+    with pytest.raises(checkpoint.CheckpointError, match=r"'track' differs.*is 'expressway', there 'procedural:1'"):
+        average_policies([_snapshot(tmp_path, 5), d], tmp_path / "x.safetensors")

@@ -98,7 +98,10 @@ def average_policies(paths, out) -> dict:
     loaded = [load_policy(p)[1:] for p in paths]
     (tree0, meta0), p0 = loaded[0], paths[0]
     for p, (tree, meta) in zip(paths[1:], loaded[1:]):
-        for field in ("algo", "hidden", "action_scale", "track", "config"):
+        # The track by its geometry's hash where both have one: a resume may spell it otherwise
+        # (a name, a file) for the same track.
+        track_key = "track_hash" if meta.get("track_hash") and meta0.get("track_hash") else "track"
+        for field in ("algo", "hidden", "action_scale", track_key, "config"):
             a, b = meta.get(field), meta0.get(field)
             if a != b:
                 if isinstance(a, dict) and isinstance(b, dict):  # name the keys, not two whole configs
