@@ -338,6 +338,9 @@ def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_
     first = {r["policy"]: r for r in mod.first_faster_clean(rows)}
     assert (first["avg2"]["first_s"], first["avg2"]["faster_clean"], first["avg2"]["clean_laps"]) == (20.0, 1, 2)
     assert (first["single"]["first_s"], first["single"]["first_transitions"], first["single"]["evaluations"]) == (40.0, 4000, 4)
+    late = {r["policy"]: r for r in mod.first_faster_clean(rows, after=2000)}  # snapshots 3 and 4 counted
+    assert (late["avg2"]["evaluations"], late["avg2"]["faster_clean"], late["avg2"]["clean_laps"]) == (2, 0, 1)
+    assert (late["avg2"]["first_s"], late["single"]["no_clean_lap"]) == (20.0, 1)  # the first from all evaluations
     assert (tmp_path / "running.png").stat().st_size > 10_000 and not (tmp_path / "run" / "policy_running_avg.safetensors").exists()
     capsys.readouterr()
     (tmp_path / "running.png").unlink()

@@ -14,8 +14,10 @@ draws each run's share of clean laps per policy (the singles as a box).
 evaluates (same protocol) that snapshot alone and the mean of it and the K - 1 before it (fewer
 at the start), and prints, per run, the training time (the snapshot's `elapsed_s`, the training
 clock with its evaluations) at which each first drove a clean lap faster than the AI, and how
-many of its evaluations did; `--plot` then draws both best clean laps against training time:
+many of its evaluations did, with their clean laps (`--after T`: of the evaluations after T
+transitions); `--plot` then draws both best clean laps against training time:
   python benchmarks/experiments/snapshot_average.py RUN... --running 10 [--every 1] --out JSON [--plot PNG]
+  python benchmarks/experiments/snapshot_average.py --from JSON [--after T] [--plot PNG]
 """
 
 from __future__ import annotations
@@ -73,20 +75,26 @@ def running(run: Path, files: list[Path], k: int, cars: int, every: int = 1, log
     return rows
 
 
-def first_faster_clean(rows: list[dict]) -> list[dict]:
+def first_faster_clean(rows: list[dict], after: int = 0) -> list[dict]:
     """Per run and policy of `running` rows: the training time and transitions of the first
-    evaluation whose best clean lap beat the AI's lap (None if none did), and how many did, of how many."""
+    evaluation whose best clean lap beat the AI's lap (None if none did); and, over the evaluations
+    after `after` transitions, how many did, of how many, the clean and completed laps, and how
+    many evaluations drove no clean lap."""
     out = []
     for run in dict.fromkeys(r["run"] for r in rows):
         for policy in dict.fromkeys(r["policy"] for r in rows if r["run"] == run):
             mine = [r for r in rows if r["run"] == run and r["policy"] == policy]
-            hits = [r for r in mine if r["best_clean_lap_s"] is not None and r.get("ai_lap_time_s") is not None
-                    and r["best_clean_lap_s"] < r["ai_lap_time_s"]]  # no AI lap (it failed): no hit
-            out.append({"run": run, "policy": policy, "evaluations": len(mine), "faster_clean": len(hits),
-                        "first_s": hits[0]["elapsed_s"] if hits else None,
-                        "first_transitions": hits[0]["transitions"] if hits else None,
-                        "clean_laps": sum(r["clean_laps"] for r in mine),
-                        "completed_laps": sum(r["completed_laps"] for r in mine)})
+            hit = lambda r: (r["best_clean_lap_s"] is not None and r.get("ai_lap_time_s") is not None
+                             and r["best_clean_lap_s"] < r["ai_lap_time_s"])  # no AI lap (it failed): no hit
+            first = next((r for r in mine if hit(r)), None)
+            late = [r for r in mine if r["transitions"] > after]
+            out.append({"run": run, "policy": policy, "after": after, "evaluations": len(late),
+                        "faster_clean": sum(map(hit, late)),
+                        "first_s": first["elapsed_s"] if first else None,
+                        "first_transitions": first["transitions"] if first else None,
+                        "clean_laps": sum(r["clean_laps"] for r in late),
+                        "completed_laps": sum(r["completed_laps"] for r in late),
+                        "no_clean_lap": sum(r["best_clean_lap_s"] is None for r in late)})
     return out
 
 
@@ -106,7 +114,8 @@ def plot_running(rows: list[dict], png) -> None:
         ai = next((r["ai_lap_time_s"] for r in rows if r["run"] == run and r.get("ai_lap_time_s")), None)
         if ai is not None:
             ax.axhline(ai, color="k", lw=0.8, label=f"built-in AI {ai:.2f} s")
-            ax.set_ylim(ai - 2.5, ai + 3.5)
+            laps = [r["best_clean_lap_s"] for r in rows if r["run"] == run and r["best_clean_lap_s"] is not None]
+            ax.set_ylim(min([ai - 2.5] + [x - 0.3 for x in laps]), ai + 3.5)  # every lap under the AI's shown
         ax.set_ylabel(f"{Path(run).name}\nlap (s)")
     axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
     axes[-1, 0].set_xlabel("training time (min)")
@@ -144,12 +153,14 @@ def plot(rows: list[dict], png) -> None:
 
 
 def print_first(summary: list[dict]) -> None:
-    print(f"\n{'run':<40} {'policy':<7} {'first clean lap faster than the AI':>36} {'such evals':>10} {'clean laps':>10}")
+    after = summary[0]["after"] if summary else 0
+    print(f"\n{'run':<40} {'policy':<7} {'first clean lap faster than the AI':>36} | after {after:,} transitions: "
+          f"evaluations clean and faster, clean laps, evaluations without one")
     for r in summary:
         first = (f"{r['first_s']:.0f} s, {r['first_transitions']:,} transitions" if r["first_s"] is not None
                  else "none")
-        print(f"{r['run'][-40:]:<40} {r['policy']:<7} {first:>36} {r['faster_clean']:>4}/{r['evaluations']:<5} "
-              f"{r['clean_laps']:>4}/{r['completed_laps']}")
+        print(f"{r['run'][-40:]:<40} {r['policy']:<7} {first:>36} | {r['faster_clean']:>4}/{r['evaluations']:<5} "
+              f"{r['clean_laps']:>4}/{r['completed_laps']:<5} {r['no_clean_lap']:>4}")
 
 
 def main(argv=None) -> list[dict]:
@@ -165,6 +176,8 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--running", type=int, metavar="K",
                     help="at every snapshot: it alone and the mean of it and the K - 1 before it")
     ap.add_argument("--every", type=int, default=1, metavar="N", help="with --running: every N-th snapshot")
+    ap.add_argument("--after", type=int, default=0, metavar="T",
+                    help="with --running: the summary's counts over the evaluations after T transitions")
     args = ap.parse_args(argv)
     if args.running is None and args.every != 1:
         ap.error("--every N goes with --running K")
@@ -172,7 +185,7 @@ def main(argv=None) -> list[dict]:
         rows = json.loads(Path(args.rows_from).read_text())
         is_running = any("elapsed_s" in r for r in rows)
         if is_running:
-            print_first(first_faster_clean(rows))
+            print_first(first_faster_clean(rows, args.after))
         if args.plot:
             (plot_running if is_running else plot)(rows, args.plot)
         return rows
@@ -199,7 +212,7 @@ def main(argv=None) -> list[dict]:
             print(json.dumps(row), flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=1))
     if args.running is not None:
-        print_first(first_faster_clean(rows))
+        print_first(first_faster_clean(rows, args.after))
         if args.plot:
             plot_running(rows, args.plot)
         return rows
