@@ -15,7 +15,7 @@ evaluates (same protocol) that snapshot alone and the mean of it and the K - 1 b
 at the start), and prints, per run, the training time (the snapshot's `elapsed_s`, the training
 clock with its evaluations) at which each first drove a clean lap faster than the AI, and how
 many of its evaluations did, with their clean laps (`--after T`: of the evaluations after T
-transitions); `--plot` then draws both best clean laps against training time:
+transitions); `--plot` then draws both best clean laps against the transitions trained:
   python benchmarks/experiments/snapshot_average.py RUN... --running 10 [--every 1] --out JSON [--plot PNG]
   python benchmarks/experiments/snapshot_average.py --from JSON [--after T] [--plot PNG]
 """
@@ -109,7 +109,8 @@ def plot_running(rows: list[dict], png) -> None:
     for ax, run in zip(axes[:, 0], runs):
         for policy, style in zip(dict.fromkeys(r["policy"] for r in rows if r["run"] == run), ("o", "s")):
             mine = [r for r in rows if r["run"] == run and r["policy"] == policy and r["best_clean_lap_s"] is not None]
-            ax.plot([r["elapsed_s"] / 60 for r in mine], [r["best_clean_lap_s"] for r in mine], style,
+            # Against transitions, not the clock: the same chunks whatever else ran on the machine.
+            ax.plot([r["transitions"] / 1e6 for r in mine], [r["best_clean_lap_s"] for r in mine], style,
                     ms=3, alpha=0.7, label=f"{policy}: best clean lap")
         ai = next((r["ai_lap_time_s"] for r in rows if r["run"] == run and r.get("ai_lap_time_s")), None)
         if ai is not None:
@@ -118,7 +119,7 @@ def plot_running(rows: list[dict], png) -> None:
             ax.set_ylim(min([ai - 2.5] + [x - 0.3 for x in laps]), ai + 3.5)  # every lap under the AI's shown
         ax.set_ylabel(f"{Path(run).name}\nlap (s)")
     axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
-    axes[-1, 0].set_xlabel("training time (min)")
+    axes[-1, 0].set_xlabel("transitions (millions)")
     axes[0, 0].set_title(f"Best clean lap of each snapshot and of the running average ({rows[0].get('cars', 4)} starts)")
     fig.tight_layout()
     fig.savefig(png, dpi=120)
