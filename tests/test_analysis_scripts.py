@@ -351,3 +351,10 @@ def test_snapshot_average_running_mode_evaluates_each_snapshot_and_its_trailing_
     no_ai = [dict(r, ai_lap_time_s=None) for r in rows]  # the AI's reference lap failed: no hit, no line
     assert [r["faster_clean"] for r in mod.first_faster_clean(no_ai)] == [0, 0]
     mod.plot_running(no_ai, tmp_path / "no_ai.png")
+    plain = tmp_path / "plain.json"  # rows of the other mode: --after has nothing to count
+    plain.write_text(json.dumps([{k: v for k, v in r.items() if k != "elapsed_s"} for r in rows]))
+    for argv in (["--from", str(plain), "--after", "5"], [str(tmp_path / "run"), "--after", "5", "--out", str(plain)],
+                 [str(tmp_path / "run"), "--every", "2", "--out", str(plain)]):
+        with pytest.raises(SystemExit):
+            mod.main(argv)
+    assert "go with --running" in capsys.readouterr().err

@@ -87,7 +87,7 @@ def first_faster_clean(rows: list[dict], after: int = 0) -> list[dict]:
             hit = lambda r: (r["best_clean_lap_s"] is not None and r.get("ai_lap_time_s") is not None
                              and r["best_clean_lap_s"] < r["ai_lap_time_s"])  # no AI lap (it failed): no hit
             first = next((r for r in mine if hit(r)), None)
-            late = [r for r in mine if r["transitions"] > after]
+            late = [r for r in mine if (r["transitions"] or 0) > after]
             out.append({"run": run, "policy": policy, "after": after, "evaluations": len(late),
                         "faster_clean": sum(map(hit, late)),
                         "first_s": first["elapsed_s"] if first else None,
@@ -172,7 +172,8 @@ def main(argv=None) -> list[dict]:
                     help="also evaluate each of the N newest snapshots alone")
     ap.add_argument("--cars", type=int, default=4)
     ap.add_argument("--out", help="JSON file for the rows")
-    ap.add_argument("--plot", help="PNG of each run's share of clean laps per policy")
+    ap.add_argument("--plot", help="PNG of each run's share of clean laps per policy (with --running: "
+                                   "best clean laps against the transitions trained)")
     ap.add_argument("--from", dest="rows_from", help="plot the rows of this JSON instead of evaluating")
     ap.add_argument("--running", type=int, metavar="K",
                     help="at every snapshot: it alone and the mean of it and the K - 1 before it")
@@ -180,11 +181,13 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--after", type=int, default=0, metavar="T",
                     help="with --running: the summary's counts over the evaluations after T transitions")
     args = ap.parse_args(argv)
-    if args.running is None and args.every != 1:
-        ap.error("--every N goes with --running K")
+    if args.running is None and (args.every != 1 or (args.after and not args.rows_from)):
+        ap.error("--every N and --after T go with --running K")
     if args.rows_from:
         rows = json.loads(Path(args.rows_from).read_text())
         is_running = any("elapsed_s" in r for r in rows)
+        if not is_running and args.after:
+            ap.error("--after T goes with --running K or its saved rows")
         if is_running:
             print_first(first_faster_clean(rows, args.after))
         if args.plot:
