@@ -36,15 +36,27 @@ FIELDS = ("lap_time_s", "best_clean_lap_s", "completed_laps", "clean_laps", "wal
           "transitions", "ai_lap_time_s")
 
 
+def _average_afresh(files: list[Path], out: Path) -> Path:
+    """`out` written anew with the mean of `files` (a derived file: one left by an earlier run in
+    the same folder could hold other snapshots of the same names)."""
+    out.unlink(missing_ok=True)
+    average_policies(files, out)
+    return out
+
+
+def _eval_row(run: Path, label: str, path: Path, k, cars: int, file: str | None = None) -> dict:
+    """`path` evaluated as `gtsjax eval` does, as one row (`file`: the name to record, default path's)."""
+    t0 = time.perf_counter()
+    ev = evaluate_dir(path, cars=cars)
+    return {"run": str(run), "policy": label, "file": file or path.name, "k": k, "cars": cars,
+            **{f: ev.get(f) for f in FIELDS}, "eval_s": round(time.perf_counter() - t0, 1)}
+
+
 def averaged(run: Path, files: list[Path], k: int) -> Path:
-    """RUN/policy_avg<k>.safetensors, written afresh with the mean of `files[-k:]` (a derived file:
-    one left by an earlier run in the same folder could hold other snapshots of the same names)."""
+    """RUN/policy_avg<k>.safetensors, written afresh with the mean of `files[-k:]`."""
     if k < 1:
         raise SystemExit(f"snapshot_average.py: --last {k}: expected counts >= 1")
-    out = run / f"policy_avg{k}.safetensors"
-    out.unlink(missing_ok=True)
-    average_policies(files[-k:], out)
-    return out
+    return _average_afresh(files[-k:], run / f"policy_avg{k}.safetensors")
 
 
 def running(run: Path, files: list[Path], k: int, cars: int, every: int = 1, log=print) -> list[dict]:
@@ -57,18 +69,15 @@ def running(run: Path, files: list[Path], k: int, cars: int, every: int = 1, log
     rows, tmp = [], run / "policy_running_avg.safetensors"
     for i in range(0, len(files), every):
         meta = checkpoint.read_metadata(files[i])  # its clock unrounded (eval's trained_s is rounded)
+        at = {"transitions": meta.get("transitions"), "elapsed_s": meta.get("elapsed_s")}
         n = min(k, i + 1)
+        single = dict(_eval_row(run, "single", files[i], 1, cars), **at)
         if n > 1:
-            tmp.unlink(missing_ok=True)
-            average_policies(files[i - n + 1:i + 1], tmp)
-        for label, path in (("single", files[i]), (f"avg{k}", tmp if n > 1 else None)):
-            t0 = time.perf_counter()
-            ev = evaluate_dir(path, cars=cars) if path is not None else None  # a mean of one: the single's
-            row = {"run": str(run), "policy": label, "file": files[i].name, "k": 1 if label == "single" else n,
-                   "cars": cars, **({f: ev.get(f) for f in FIELDS} if ev is not None else
-                                    {f: rows[-1][f] for f in FIELDS}),
-                   "transitions": meta.get("transitions"), "elapsed_s": meta.get("elapsed_s"),
-                   "eval_s": round(time.perf_counter() - t0, 1)}
+            avg = _average_afresh(files[i - n + 1:i + 1], tmp)
+            mean = dict(_eval_row(run, f"avg{k}", avg, n, cars, file=files[i].name), **at)
+        else:  # a mean of one is the snapshot itself: its row, not a second evaluation
+            mean = dict(single, policy=f"avg{k}", eval_s=0.0)
+        for row in (single, mean):
             rows.append(row)
             log(json.dumps(row))
     tmp.unlink(missing_ok=True)
@@ -208,10 +217,7 @@ def main(argv=None) -> list[dict]:
         todo += [(f"avg{k}", averaged(run, files, k), k) for k in args.last if k <= len(files)]
         todo += [(f"single -{i}", f, 1) for i, f in enumerate(reversed(files[-args.singles:] if args.singles else []))]
         for label, path, k in todo:
-            t0 = time.perf_counter()
-            ev = evaluate_dir(path, cars=args.cars)
-            row = {"run": str(run), "policy": label, "file": path.name, "k": k, "cars": args.cars,
-                   **{f: ev.get(f) for f in FIELDS}, "eval_s": round(time.perf_counter() - t0, 1)}
+            row = _eval_row(run, label, path, k, args.cars)
             rows.append(row)
             print(json.dumps(row), flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=1))

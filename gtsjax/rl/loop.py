@@ -141,7 +141,7 @@ def _remove_stale_temporaries(out: Path, min_age_s: float = 600.0) -> None:
     now = time.time()
     hex12 = "[0-9a-f]" * 12  # atomic.py's names: .<file>.<12 hex digits>.tmp
     stale = [p for name in RUN_FILES for p in out.glob(f".{name}.{hex12}.tmp")]
-    stale += (out / SNAPSHOTS).glob(f".policy_{'[0-9]' * 10}.safetensors.{hex12}.tmp")
+    stale += (out / SNAPSHOTS).glob(f".{SNAPSHOT_GLOB}.{hex12}.tmp")
     for p in stale:
         with contextlib.suppress(FileNotFoundError):
             if now - p.stat().st_mtime >= min_age_s:
@@ -302,8 +302,8 @@ def _train(cfg, track, out: Path, stages, resume, progress, max_chunks, log, tim
         if not keep_snapshots:
             log(f"{out / SNAPSHOTS}: this run keeps snapshots; the resumed run keeps them too")
         keep_snapshots = True
-        for p in (out / SNAPSHOTS).glob(f"policy_{'[0-9]' * 10}.safetensors"):
-            if int(p.name[len("policy_"):-len(".safetensors")]) > int(ts.transitions):
+        for p in (out / SNAPSHOTS).glob(SNAPSHOT_GLOB):
+            if snapshot_transitions(p.name) > int(ts.transitions):
                 p.unlink()
     atomic.write_text(out / "config.json", json.dumps(meta, indent=2))
 
@@ -503,6 +503,15 @@ def snapshot_name(transitions: int) -> str:
     """File name, in DIR/snapshots/, of the policy evaluated after `transitions` transitions
     (zero-padded, so that names sort in training order)."""
     return f"policy_{int(transitions):010d}.safetensors"
+
+
+#: What `snapshot_name` writes, as a glob pattern.
+SNAPSHOT_GLOB = f"policy_{'[0-9]' * 10}.safetensors"
+
+
+def snapshot_transitions(name: str) -> int:
+    """The transitions in a `snapshot_name`."""
+    return int(name[len("policy_"):-len(".safetensors")])
 
 
 def _save_snapshot(out: Path, ts: TrainState, run_meta: dict, ev: dict) -> None:
